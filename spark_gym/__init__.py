@@ -1,0 +1,22 @@
+"""spark-gym: pretrained vision encoders as compact features for robot control.
+
+Importing this package is cheap: it loads neither torch nor a simulator. The heavy parts live in
+subpackages that import their dependencies when used:
+
+- ``spark_gym.encoders``: one contract for every vision backbone (``load_encoder``).
+- ``spark_gym.wrappers``: ``SparkObservationWrapper`` / ``SparkVectorObservationWrapper``.
+"""
+
+from __future__ import annotations
+
+import os
+
+__version__ = "0.1.0"
+
+# MuJoCo picks its GL backend when it is first imported; headless machines need EGL (or OSMesa).
+# Respect an explicit choice by the user.
+os.environ.setdefault("MUJOCO_GL", "egl")
+if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
+    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+__all__ = ["__version__"]

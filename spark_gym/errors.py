@@ -1,0 +1,23 @@
+"""Errors raised by spark-gym, each naming the problem and the fix."""
+
+from __future__ import annotations
+
+
+class DependencyNotInstalled(ImportError):
+    """An optional dependency is missing; the message says which extra installs it."""
+
+
+class EncoderLoadError(OSError):
+    """An encoder could not be loaded (offline hub, a directory that is not an encoder, a mismatch)."""
+
+
+def require(module: str, extra: str) -> object:
+    """Import ``module`` or raise :class:`DependencyNotInstalled` naming ``pip install "spark-gym[extra]"``."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise DependencyNotInstalled(
+            f'{module!r} is not installed; it comes with the {extra!r} extra: pip install "spark-gym[{extra}]"'
+        ) from exc

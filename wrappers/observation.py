@@ -1,0 +1,136 @@
+"""``SparkObservationWrapper``: one env's pixels -> the encoder's compact CLS feature (+ proprio)."""
+
+from __future__ import annotations
+
+import os
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+
+from .encoding import FrameEncoder
+from .features import (
+    AUTO,
+    FeatureHistory,
+    assemble,
+    encoder_spec_string,
+    feature_space,
+    resolve_layout,
+    validate_options,
+)
+
+
+class SparkObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Replace pixel observations with frozen-encoder features.
+
+    The observation becomes float32 ``(frame_stack * D + P,)``: the CLS features of the last
+    ``frame_stack`` frames (fused by ``concat`` or CortexBench's ``flare``), then the proprioceptive
+    vector when the env has one. Pixels come from an image Box observation, a Dict key, or
+    ``env.render()`` when the env renders ``rgb_array`` frames and observes no image.
+
+    Args:
+        env: the env to wrap.
+        encoder: a preset name (``spark_gym.encoders.list_encoders()``), ``"hf:<id>"``, a saved encoder
+            directory, or a loaded ``SparkEncoder`` (shared, never copied). Specs given as strings are
+            loaded once per process and device and shared by every wrapper.
+        pixel_key: Dict key of the image; default ``pixels``/``image``/``rgb`` or the only image key.
+        proprio_key: Dict key of the proprioceptive vector; ``"auto"`` uses ``proprio`` when present,
+            ``None`` none.
+        frame_stack: number of frames whose features are fused (>= 1).
+        fusion: ``"concat"`` or ``"flare"``.
+        device: ``"cpu"``, ``"cuda"``, ...; ``None`` keeps a loaded encoder's device (else CPU).
+        dtype: ``"float32"`` or ``"bfloat16"`` (autocast).
+        output: ``"flat"`` (one Box) or ``"dict"`` (``features`` and ``proprio``).
+
+    Example:
+        >>> env = gym.make("InvertedPendulum-v5", render_mode="rgb_array")
+        >>> env = SparkObservationWrapper(env, encoder="vit-tiny-random")
+        >>> obs, info = env.reset(seed=0)
+        >>> obs.shape
+        (192,)
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        encoder: str | os.PathLike[str] | Any,
+        *,
+        pixel_key: str | None = None,
+        proprio_key: str | None = AUTO,
+        frame_stack: int = 1,
+        fusion: str = "concat",
+        device: str | None = None,
+        dtype: str = "float32",
+        output: str = "flat",
+    ) -> None:
+        owner = type(self).__name__
+        if isinstance(env, gym.vector.VectorEnv):
+            raise TypeError(f"{owner} wraps a single env; for a vector env use SparkVectorObservationWrapper")
+        if not isinstance(env, gym.Env):
+            raise TypeError(f"{owner}: env must be a gymnasium.Env, got {type(env).__name__}")
+        spec = encoder_spec_string(encoder, owner)
+        validate_options(frame_stack, fusion, output, owner)
+        self.layout = resolve_layout(
+            env.observation_space,
+            render_mode=env.render_mode,
+            pixel_key=pixel_key,
+            proprio_key=proprio_key,
+            owner=owner,
+        )
+        self.frames = FrameEncoder(
+            encoder, device=device, dtype=dtype, channels_first=self.layout.channels_first, owner=owner
+        )
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            encoder=spec,
+            pixel_key=self.layout.pixel_key,
+            proprio_key=self.layout.proprio_key,
+            frame_stack=int(frame_stack),
+            fusion=fusion,
+            device=self.frames.device,
+            dtype=self.frames.dtype_name,
+            output=output,
+        )
+        gym.Wrapper.__init__(self, env)
+        self.output = output
+        self.features_dim = int(frame_stack) * self.frames.embed_dim
+        self.history = FeatureHistory(1, int(frame_stack), self.frames.embed_dim, fusion)
+        self.observation_space = feature_space(self.features_dim, self.layout, output)
+
+    @property
+    def encoder(self) -> Any:
+        """The ``SparkEncoder`` in use (shared)."""
+        return self.frames.encoder
+
+    def _pixels(self, obs: Any) -> np.ndarray:
+        if self.layout.source != "render":
+            return self.layout.pixels(obs)
+        frame = self.env.render()
+        if not isinstance(frame, np.ndarray) or frame.ndim != 3 or frame.shape[-1] != 3 or frame.dtype != np.uint8:
+            got = getattr(frame, "shape", type(frame).__name__)
+            raise ValueError(
+                f"{type(self).__name__}: env.render() returned {got}; expected a uint8 (H, W, 3) frame "
+                "(render_mode='rgb_array')"
+            )
+        return frame
+
+    def _wrap(self, obs: Any, features: np.ndarray, *, reset: bool) -> Any:
+        if reset:
+            self.history.reset(features)
+        else:
+            self.history.push(features)
+        proprio = self.layout.proprio(obs)
+        batched = assemble(self.history.fused(), None if proprio is None else np.asarray(proprio)[None], self.output)
+        if self.output == "dict":
+            return {key: value[0] for key, value in batched.items()}
+        return batched[0]
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        features = self.frames(self._pixels(obs)[None])
+        return self._wrap(obs, features, reset=True), info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        features = self.frames(self._pixels(obs)[None])
+        return self._wrap(obs, features, reset=False), reward, terminated, truncated, info
