@@ -6,9 +6,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from spark_gym.wrappers import SparkObservationWrapper, SparkVectorObservationWrapper
 
 from spark_gym.encoders import load_encoder
+from spark_gym.wrappers import SparkObservationWrapper, SparkVectorObservationWrapper
 
 from .conftest import ENCODER, pendulum, pendulum_dict, pendulum_image, pendulum_vec
 

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
-from spark_gym.wrappers import SparkObservationWrapper
 
 from spark_gym.encoders import load_encoder
+from spark_gym.wrappers import SparkObservationWrapper
 
 from .conftest import ENCODER, Tap, pendulum, pendulum_dict, pendulum_image
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 from gymnasium.vector import AutoresetMode
-from spark_gym.wrappers import SparkObservationWrapper, SparkVectorObservationWrapper
 
 from spark_gym.encoders import load_encoder
+from spark_gym.wrappers import SparkObservationWrapper, SparkVectorObservationWrapper
 
 from .conftest import ENCODER, VectorTap, pendulum, pendulum_vec
 
