@@ -5,6 +5,8 @@ subpackages that import their dependencies when used:
 
 - ``spark_gym.encoders``: one contract for every vision backbone (``load_encoder``).
 - ``spark_gym.wrappers``: ``SparkObservationWrapper`` / ``SparkVectorObservationWrapper``.
+- ``spark_gym.envs``: the registered ``SparkGym/*`` pixel tasks (registered by this import; the
+  simulators load when an env is made).
 """
 
 from __future__ import annotations
@@ -18,5 +20,7 @@ __version__ = "0.1.0"
 os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+from . import envs as _envs  # noqa: E402  (registers SparkGym/* ids; needs MUJOCO_GL set first)
 
 __all__ = ["__version__"]

@@ -1,0 +1,81 @@
+"""One offscreen MuJoCo camera for every suite: lazy, closable, with a fast CPU render mode.
+
+Software rendering (llvmpipe) spends most of its time on shadows and reflections; ``fast`` turns
+both off (measured here: Meta-World 224 px ~90 -> ~19 ms, Kitchen ~500 -> ~50 ms, DMC ~18 -> ~7 ms).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+
+RENDER_QUALITIES = ("fast", "full")
+GL_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 (EGL) or libosmesa6 (OSMesa)"
+
+
+def gl_error(exc: BaseException) -> RuntimeError:
+    backend = os.environ.get("MUJOCO_GL", "egl")
+    return RuntimeError(
+        f"MuJoCo could not create an offscreen GL context with MUJOCO_GL={backend!r} ({exc}). Headless machines "
+        f"need MUJOCO_GL=egl or MUJOCO_GL=osmesa, set before mujoco is imported, and the Debian packages "
+        f"{GL_PACKAGES}: apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6"
+    )
+
+
+class Camera:
+    """Renders uint8 (H, W, 3) frames of a MuJoCo model from one camera.
+
+    The GL context is made on the first ``render`` call (so an async vector env makes it inside its
+    worker) and freed by ``close``.
+
+    Args:
+        model: the ``mujoco.MjModel``.
+        camera: camera name or id (-1: MuJoCo's free camera).
+        size: frame side, pixels (frames are square).
+        quality: ``"fast"`` (no shadows, no reflections) or ``"full"`` (the model's own settings).
+        flip: rotate frames by 180 degrees (Meta-World's corner cameras render upside down).
+    """
+
+    def __init__(self, model: Any, camera: str | int, size: int, quality: str = "fast", flip: bool = False) -> None:
+        self.model = model
+        self.camera = camera
+        self.size = size
+        self.quality = quality
+        self.flip = flip
+        self._renderer: Any = None
+
+    def _make(self) -> Any:
+        import mujoco
+
+        vis = self.model.vis.global_
+        vis.offwidth = max(vis.offwidth, self.size)
+        vis.offheight = max(vis.offheight, self.size)
+        try:
+            renderer = mujoco.Renderer(self.model, height=self.size, width=self.size)
+        except Exception as exc:  # mujoco raises plain Exceptions from its GL layer
+            raise gl_error(exc) from exc
+        if self.quality == "fast":
+            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        return renderer
+
+    def render(self, data: Any) -> np.ndarray:
+        """The current frame of ``data``: uint8 (size, size, 3), a fresh array."""
+        if self._renderer is None:
+            self._renderer = self._make()
+        self._renderer.update_scene(data, camera=self.camera)
+        frame = self._renderer.render()
+        return np.ascontiguousarray(frame[::-1, ::-1]) if self.flip else frame
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        # GL contexts do not pickle; a copy makes its own on first render.
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
