@@ -1,5 +1,5 @@
-"""The ``spark-gym`` command. Subcommands: ``encoders``, ``quickstart`` (more arrive with the trainer,
-demos, BC and benchmarks)."""
+"""The ``spark-gym`` command. Subcommands: ``encoders``, ``envs``, ``quickstart`` (more arrive with the
+trainer, demos, BC and benchmarks)."""
 
 from __future__ import annotations
 
@@ -33,6 +33,38 @@ def list_presets(cmd: EncodersCommand) -> None:
     Console(width=200).print(table)
 
 
+@dataclass
+class EnvsCommand:
+    """List the registered SparkGym/* environment ids."""
+
+    paper_only: bool = False
+    """Only the paper's 15 tasks."""
+
+
+def list_envs(cmd: EnvsCommand) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from .envs.registration import ENV_TABLE
+
+    table = Table(title="registered spark-gym environments (gym.make(id); import spark_gym first)")
+    for column in ("id", "suite", "observation", "proprio", "camera", "horizon", "paper"):
+        table.add_column(column)
+    for row in ENV_TABLE:
+        if cmd.paper_only and not row.paper:
+            continue
+        table.add_row(
+            row.env_id,
+            row.suite,
+            row.observation,
+            str(row.proprio_dim),
+            row.camera,
+            str(row.horizon),
+            "yes" if row.paper else "",
+        )
+    Console(width=160).print(table)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``spark-gym`` console script."""
     import tyro
@@ -41,13 +73,15 @@ def main(argv: list[str] | None = None) -> None:
 
     args = sys.argv[1:] if argv is None else argv
     command = tyro.extras.subcommand_cli_from_dict(
-        {"encoders": EncodersCommand, "quickstart": QuickstartConfig},
+        {"encoders": EncodersCommand, "envs": EnvsCommand, "quickstart": QuickstartConfig},
         args=args,
         prog="spark-gym",
         description="Vision foundation models as compact features for robot control.",
     )
     if isinstance(command, EncodersCommand):
         list_presets(command)
+    elif isinstance(command, EnvsCommand):
+        list_envs(command)
     else:
         run(command)
 

@@ -1,9 +1,10 @@
 """``spark-gym quickstart``: the smallest end-to-end run, offline.
 
-A real MuJoCo env renders frames, a seeded random-weight ViT-Ti/16 turns them into compact features
-(single env and a batched vector env), and the run prints a table and writes ``summary.json`` and
-``features.npz``. The features come from random weights: they show the plumbing and its speed,
-not what a pretrained or SPARK-trained encoder would give.
+A registered pixel task (Meta-World assembly, CortexBench's camera) renders frames, a seeded
+random-weight ViT-Ti/16 turns them into compact features (single env and a batched vector env), and
+the run prints a table and writes ``summary.json`` and ``features.npz``. The features come from
+random weights: they show the plumbing and its speed, not what a pretrained or SPARK-trained
+encoder would give.
 """
 
 from __future__ import annotations
@@ -19,10 +20,10 @@ import numpy as np
 
 @dataclass
 class QuickstartConfig:
-    """Wrap a rendered MuJoCo env with an encoder and print its features (offline, seconds)."""
+    """Wrap a registered pixel task with an encoder and print its features (offline, seconds)."""
 
-    env_id: str = "InvertedPendulum-v5"
-    """A Gymnasium env that renders ``rgb_array`` frames (MuJoCo, rendered headless)."""
+    env_id: str = "SparkGym/Metaworld-assembly-v0"
+    """A registered ``SparkGym/*`` id (``spark-gym envs`` lists them)."""
     encoder: str = "vit-tiny-random"
     """Encoder spec: a preset, ``hf:<id>`` or a saved directory."""
     image_size: int = 224
@@ -40,17 +41,6 @@ class QuickstartConfig:
     seed: int = 0
     out_dir: str = "runs/quickstart"
     """Where ``summary.json`` and ``features.npz`` go."""
-
-
-def _make_env(cfg: QuickstartConfig):
-    import gymnasium as gym
-
-    from .errors import DependencyNotInstalled
-
-    try:
-        return gym.make(cfg.env_id, render_mode="rgb_array", width=cfg.image_size, height=cfg.image_size)
-    except gym.error.DependencyNotInstalled as exc:
-        raise DependencyNotInstalled(f'{cfg.env_id} needs MuJoCo: pip install "spark-gym[metaworld]" ({exc})') from exc
 
 
 def _rollout(env: Any, steps: int, seed: int) -> tuple[np.ndarray, float]:
@@ -83,7 +73,7 @@ def run(cfg: QuickstartConfig) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     arrays: dict[str, np.ndarray] = {}
 
-    env = SparkObservationWrapper(_make_env(cfg), **options)
+    env = SparkObservationWrapper(gym.make(cfg.env_id, image_size=cfg.image_size), **options)
     try:
         console.print(
             f"[bold]{cfg.env_id}[/] -> [bold]{cfg.encoder}[/] ({env.encoder.embed_dim}-d CLS, "
@@ -96,15 +86,7 @@ def run(cfg: QuickstartConfig) -> dict[str, Any]:
     rows.append(_row("single env", 1, feats, cfg.steps, seconds))
 
     if cfg.num_envs > 0:
-        envs = gym.make_vec(
-            cfg.env_id,
-            num_envs=cfg.num_envs,
-            vectorization_mode="sync",
-            render_mode="rgb_array",
-            width=cfg.image_size,
-            height=cfg.image_size,
-            wrappers=[gym.wrappers.AddRenderObservation],
-        )
+        envs = gym.make_vec(cfg.env_id, num_envs=cfg.num_envs, vectorization_mode="sync", image_size=cfg.image_size)
         envs = SparkVectorObservationWrapper(envs, **options)
         try:
             feats, seconds = _rollout(envs, cfg.steps, cfg.seed)

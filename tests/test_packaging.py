@@ -90,11 +90,11 @@ def test_cli_quickstart_writes_results(tmp_path):
     subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=300)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert [run["run"] for run in summary["runs"]] == ["single env", "vector x2"]
-    assert summary["runs"][0]["obs_shape"] == [3 * 64]
+    assert summary["runs"][0]["obs_shape"] == [3 * 64 + 4]  # 3 fused frames, then 4-d proprio
     import numpy as np
 
     feats = np.load(tmp_path / "features.npz")
-    assert feats["single"].shape == (5, 3 * 64) and feats["vector"].shape == (5, 2, 3 * 64)
+    assert feats["single"].shape == (5, 3 * 64 + 4) and feats["vector"].shape == (5, 2, 3 * 64 + 4)
 
 
 @pytest.fixture(scope="module")

@@ -1,31 +1,56 @@
 """The flat list of registered ids. Nothing here imports a simulator: each suite module keeps its
-task names and horizons as plain constants and imports its simulator only when an env is made."""
+task names, cameras and horizons as plain constants and imports its simulator only when an env is made."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from gymnasium.envs.registration import register, registry
 
-from .metaworld import HORIZON as MW_HORIZON
-from .metaworld import TASKS as MW_TASKS
+from . import metaworld as mw
 
 NAMESPACE = "SparkGym"
+
+
+@dataclass(frozen=True)
+class EnvInfo:
+    """What a registered id gives, for listings (``spark-gym envs``) and the README."""
+
+    env_id: str
+    suite: str
+    observation: str
+    proprio_dim: int
+    camera: str
+    horizon: int
+    paper: bool
+
+
 ENV_IDS: list[str] = []
+ENV_TABLE: list[EnvInfo] = []
 
 
-def _add(env_id: str, entry_point: str, max_episode_steps: int, kwargs: dict) -> None:
-    ENV_IDS.append(env_id)
-    if env_id not in registry:
-        register(id=env_id, entry_point=entry_point, max_episode_steps=max_episode_steps, kwargs=kwargs)
+def _add(info: EnvInfo, entry_point: str, kwargs: dict) -> None:
+    ENV_IDS.append(info.env_id)
+    ENV_TABLE.append(info)
+    if info.env_id not in registry:
+        register(id=info.env_id, entry_point=entry_point, max_episode_steps=info.horizon, kwargs=kwargs)
 
 
 def register_envs() -> None:
     """Register every ``SparkGym/*`` id (idempotent)."""
     if ENV_IDS:
         return
-    for task in MW_TASKS:
-        _add(
-            f"{NAMESPACE}/Metaworld-{task}-v0", "spark_gym.envs.metaworld:MetaworldPixelEnv", MW_HORIZON, {"task": task}
+    for task in mw.TASKS:
+        info = EnvInfo(
+            f"{NAMESPACE}/Metaworld-{task}-v0",
+            "Meta-World",
+            "pixels, proprio",
+            mw.PROPRIO_DIM,
+            mw.DEFAULT_CAMERA,
+            mw.HORIZON,
+            task in mw.PAPER_TASKS,
         )
+        _add(info, "spark_gym.envs.metaworld:MetaworldPixelEnv", {"task": task})
 
 
 register_envs()

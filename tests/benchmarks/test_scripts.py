@@ -1,0 +1,66 @@
+"""Each benchmark script runs end to end with tiny settings and writes its JSON/PNG (subprocess smoke tests)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.sim
+
+
+def run(script: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / script), *args],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+def test_wrapper_overhead(tmp_path):
+    out = tmp_path / "w.json"
+    run(
+        "wrapper_overhead.py",
+        "--encoder",
+        "vit-micro-random",
+        "--image-size",
+        "32",
+        "--num-envs",
+        "2",
+        "--rounds",
+        "1",
+        "--steps",
+        "2",
+        "--out",
+        str(out),
+    )
+    record = json.loads(out.read_text())
+    cases = {(r["case"], r["dtype"]) for r in record["results"]}
+    assert cases == {
+        ("single env", "float32"),
+        ("single env", "bfloat16"),
+        ("vector x2", "float32"),
+        ("vector x2", "bfloat16"),
+    }
+    assert all(r["ratio"] > 0 and r["wrapped_ms"] > 0 for r in record["results"])
+
+
+def test_envs_render(tmp_path):
+    out = tmp_path / "r.json"
+    run(
+        "envs_render.py", "--env-ids", "SparkGym/Metaworld-reach-v0", "--sizes", "32", "--steps", "2", "--out", str(out)
+    )
+    (row,) = json.loads(out.read_text())["results"]
+    assert row["env_id"] == "SparkGym/Metaworld-reach-v0" and row["size"] == 32 and row["speedup"] > 0
+
+
+def test_montage(tmp_path):
+    out = tmp_path / "m.png"
+    run("montage.py", "--image-size", "32", "--out", str(out))
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
