@@ -92,14 +92,26 @@ class PixelTaskEnv(gym.Env, abc.ABC):
         action_space: spaces.Box,
         proprio_dim: int,
         flipped: tuple[str, ...] = (),
+        views: dict[str, int | dict[str, Any]] | None = None,
     ) -> None:
-        """Resolve the camera, build the spaces. Call once the simulator exists."""
+        """Resolve the camera, build the spaces. Call once the simulator exists.
+
+        Args:
+            cameras: valid camera names.
+            default_camera: the protocol's camera.
+            action_space: the env's action space.
+            proprio_dim: length of ``proprio`` (0: no proprio key).
+            flipped: cameras whose frames are rotated by 180 degrees.
+            views: how a camera name renders when not by that name: a model camera id (for cameras
+                without a name), or a free-camera placement (see ``Camera``).
+        """
         camera = default_camera if self._requested_camera is None else self._requested_camera
         if camera not in cameras:
             raise unknown_name(f"{self.suite} camera", str(camera), cameras, "camera")
         self.camera_name = camera
         model, _ = self._sim_model_data()
-        self._camera = Camera(model, camera, self.image_size, self.render_quality, flip=camera in flipped)
+        view = (views or {}).get(camera, camera)
+        self._camera = Camera(model, view, self.image_size, self.render_quality, flip=camera in flipped)
         pixels = spaces.Box(0, 255, (self.image_size, self.image_size, 3), np.uint8)
         parts: dict[str, spaces.Space] = {"pixels": pixels}
         if proprio_dim:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from gymnasium.envs.registration import register, registry
 
+from . import dmc, kitchen
 from . import metaworld as mw
 
 NAMESPACE = "SparkGym"
@@ -51,6 +52,29 @@ def register_envs() -> None:
             task in mw.PAPER_TASKS,
         )
         _add(info, "spark_gym.envs.metaworld:MetaworldPixelEnv", {"task": task})
+    for task in kitchen.TASKS:
+        info = EnvInfo(
+            f"{NAMESPACE}/Kitchen-{task}-v0",
+            "Kitchen",
+            "pixels, proprio",
+            kitchen.PROPRIO_DIM,
+            kitchen.DEFAULT_CAMERA,
+            kitchen.HORIZONS[task],
+            True,
+        )
+        _add(info, "spark_gym.envs.kitchen:KitchenPixelEnv", {"task": task})
+    for domain, task in dmc.TASKS:
+        name = f"{domain}-{task}".replace("_", "-")
+        info = EnvInfo(
+            f"{NAMESPACE}/DMC-{name}-v0",
+            "DMC",
+            "pixels (state in info)",
+            0,
+            "camera 0",
+            dmc.HORIZON,
+            (domain, task) in dmc.PAPER_TASKS,
+        )
+        _add(info, "spark_gym.envs.dmc:DMCPixelEnv", {"domain": domain, "task": task})
 
 
 register_envs()

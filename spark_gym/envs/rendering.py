@@ -6,7 +6,9 @@ both off (measured here: Meta-World 224 px ~90 -> ~19 ms, Kitchen ~500 -> ~50 ms
 
 from __future__ import annotations
 
+import atexit
 import os
+import weakref
 from typing import Any
 
 import numpy as np
@@ -24,21 +26,36 @@ def gl_error(exc: BaseException) -> RuntimeError:
     )
 
 
+# Cameras whose GL context is open. MuJoCo's EGL module frees its display in an atexit hook; a context
+# still open then prints "Exception ignored ... EGLError" when collected at exit. Our hook is registered
+# after the first context exists (so after MuJoCo's hook) and atexit runs hooks last-in first-out.
+_OPEN: weakref.WeakSet[Camera] = weakref.WeakSet()
+_exit_hook = False
+
+
+def _close_open_cameras() -> None:
+    for camera in list(_OPEN):
+        camera.close()
+
+
 class Camera:
     """Renders uint8 (H, W, 3) frames of a MuJoCo model from one camera.
 
     The GL context is made on the first ``render`` call (so an async vector env makes it inside its
-    worker) and freed by ``close``.
+    worker) and freed by ``close`` (or at interpreter exit, before MuJoCo tears EGL down).
 
     Args:
         model: the ``mujoco.MjModel``.
-        camera: camera name or id (-1: MuJoCo's free camera).
+        camera: a camera name or id of the model, or a free-camera placement: a dict of ``mjvCamera``
+            fields (``distance`` m, ``azimuth`` and ``elevation`` degrees, ``lookat`` xyz m).
         size: frame side, pixels (frames are square).
         quality: ``"fast"`` (no shadows, no reflections) or ``"full"`` (the model's own settings).
         flip: rotate frames by 180 degrees (Meta-World's corner cameras render upside down).
     """
 
-    def __init__(self, model: Any, camera: str | int, size: int, quality: str = "fast", flip: bool = False) -> None:
+    def __init__(
+        self, model: Any, camera: str | int | dict[str, Any], size: int, quality: str = "fast", flip: bool = False
+    ) -> None:
         self.model = model
         self.camera = camera
         self.size = size
@@ -61,11 +78,31 @@ class Camera:
             renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
         return renderer
 
+    def _view(self) -> Any:
+        if not isinstance(self.camera, dict):
+            return self.camera
+        import mujoco
+
+        # Rebuilt per frame (microseconds) rather than kept, so the camera still pickles.
+        view = mujoco.MjvCamera()
+        mujoco.mjv_defaultFreeCamera(self.model, view)
+        for key, value in self.camera.items():
+            if isinstance(value, (list, tuple, np.ndarray)):
+                getattr(view, key)[:] = value
+            else:
+                setattr(view, key, value)
+        return view
+
     def render(self, data: Any) -> np.ndarray:
         """The current frame of ``data``: uint8 (size, size, 3), a fresh array."""
+        global _exit_hook
         if self._renderer is None:
             self._renderer = self._make()
-        self._renderer.update_scene(data, camera=self.camera)
+            _OPEN.add(self)
+            if not _exit_hook:
+                atexit.register(_close_open_cameras)
+                _exit_hook = True
+        self._renderer.update_scene(data, camera=self._view())
         frame = self._renderer.render()
         return np.ascontiguousarray(frame[::-1, ::-1]) if self.flip else frame
 
@@ -73,6 +110,7 @@ class Camera:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        _OPEN.discard(self)
 
     def __getstate__(self) -> dict[str, Any]:
         # GL contexts do not pickle; a copy makes its own on first render.

@@ -164,3 +164,14 @@ def test_missing_gl_backend_names_the_fix():
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert "MuJoCo could not create an offscreen GL context with MUJOCO_GL='glx'" in out.stdout, out.stderr[-2000:]
     assert "apt-get install -y libegl1" in out.stdout
+
+
+def test_wraps_with_proprio_picked_up(opened):
+    from spark_gym.wrappers import SparkObservationWrapper
+
+    env = SparkObservationWrapper(gym.make("SparkGym/Metaworld-reach-v0", image_size=32), encoder="vit-micro-random")
+    opened.append(env)
+    obs, _ = env.reset(seed=0)
+    raw = env.unwrapped._observation()  # the same state rendered again: identical frame and proprio
+    assert obs.shape == (64 + 4,)
+    np.testing.assert_allclose(obs[64:], raw["proprio"], rtol=0, atol=0)

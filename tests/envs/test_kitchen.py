@@ -1,0 +1,287 @@
+"""``spark_gym.envs.kitchen``: R3M's five Franka Kitchen tasks on real gymnasium-robotics envs (no mocks)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from spark_gym.envs import kitchen
+from spark_gym.envs.kitchen import CAMERAS, DEFAULT_CAMERA, HORIZONS, TASKS, TOLERANCE, KitchenPixelEnv
+
+pytestmark = pytest.mark.sim
+SIZE = 64  # pixels rarely matter here; rendering cost does
+REPO = Path(__file__).resolve().parents[2]
+
+# The qpos index each task scores (FrankaKitchen-v1's layout) and the joint it must be.
+EXPECTED_JOINTS = {
+    "knob1-on": (9, "knob_Joint_1"),
+    "light-on": (17, "light_switch"),
+    "sdoor-open": (19, "slide_cabinet"),
+    "ldoor-open": (20, "left_hinge_cabinet"),
+    "micro-open": (22, "microwave"),
+}
+# Steps a scripted expert needed (measured with this env's 0.08 s velocity steps).
+EXPERT_STEPS = {"light-on": 30, "sdoor-open": 60, "knob1-on": 85, "micro-open": 125, "ldoor-open": 190}
+
+# Run both in this process and in a fresh interpreter: a seed must fix pixels and trajectory in either.
+DIGEST_SCRIPT = """
+import hashlib
+
+import numpy as np
+
+from spark_gym.envs.kitchen import KitchenPixelEnv
+
+
+def digest() -> str:
+    env = KitchenPixelEnv("sdoor-open", image_size=32)
+    try:
+        obs, info = env.reset(seed=11)
+        actions = np.random.default_rng(0).uniform(-1, 1, (6, 9)).astype(np.float32)
+        sha = hashlib.sha256(obs["pixels"].tobytes() + info["state"].tobytes())
+        for action in actions:
+            obs, reward, _, _, info = env.step(action)
+            sha.update(obs["pixels"].tobytes() + info["state"].tobytes() + np.float64(reward).tobytes())
+        return sha.hexdigest()
+    finally:
+        env.close()
+"""
+
+
+@pytest.fixture
+def make() -> Iterator[Callable[..., KitchenPixelEnv]]:
+    """Builds envs (64 px unless told) and closes every one, so EGL contexts are freed before exit."""
+    made: list[KitchenPixelEnv] = []
+
+    def _make(task: str = "micro-open", **kwargs) -> KitchenPixelEnv:
+        kwargs.setdefault("image_size", SIZE)
+        env = KitchenPixelEnv(task, **kwargs)
+        made.append(env)
+        return env
+
+    yield _make
+    for env in made:
+        env.close()
+
+
+def rollout(env: KitchenPixelEnv, seed: int, steps: int = 10) -> list[tuple[dict, dict, float]]:
+    obs, info = env.reset(seed=seed)
+    out = [(obs, info, 0.0)]
+    for action in np.random.default_rng(seed).uniform(-1, 1, (steps, 9)).astype(np.float32):
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert not terminated and not truncated
+        out.append((obs, info, reward))
+    return out
+
+
+# -- constants (read by registration without importing a simulator) ------------------------------
+def test_constants():
+    assert TASKS == ("knob1-on", "light-on", "sdoor-open", "ldoor-open", "micro-open")
+    assert CAMERAS == ("left_cap", "right_cap", "default") and DEFAULT_CAMERA == "left_cap"
+    assert set(HORIZONS) == set(TASKS)
+    for task in TASKS:
+        assert isinstance(HORIZONS[task], int) and HORIZONS[task] >= 2 * EXPERT_STEPS[task], task
+
+
+def test_module_imports_no_simulator():
+    code = (
+        "import sys; import spark_gym.envs.kitchen as k; "
+        "assert k.TASKS and 'mujoco' not in sys.modules and 'gymnasium_robotics' not in sys.modules, "
+        "sorted(m for m in sys.modules if m.startswith(('mujoco', 'gymnasium_robotics')))"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+
+
+# -- success predicates ---------------------------------------------------------------------------
+@pytest.mark.parametrize("task", TASKS)
+def test_success_predicate(make, task):
+    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_INDICES
+
+    env = make(task)
+    model, data = env._sim_model_data()
+    index, joint = EXPECTED_JOINTS[task]
+    assert env.qpos_index == index and env.joint_name == joint
+    joint_at_index = [j for j in range(model.njnt) if model.jnt_qposadr[j] == index]
+    assert [model.joint(j).name for j in joint_at_index] == [joint]
+    # Where gymnasium-robotics scores the same joint, it uses the same index.
+    same = {"light-on": "light switch", "sdoor-open": "slide cabinet", "micro-open": "microwave"}
+    if task in same:
+        assert OBS_ELEMENT_INDICES[same[task]][0] == index
+    if task == "ldoor-open":
+        assert OBS_ELEMENT_INDICES["hinge cabinet"][0] == index  # its first entry is the left door, scored at 0
+
+    _, info = env.reset(seed=0)
+    assert info["success"] is False and not env.is_success()
+    _, reward, _, _, info = env.step(np.zeros(9, np.float32))
+    assert info["success"] is False and reward == -info["goal_distance"] < -TOLERANCE
+
+    data.qpos[index] = env.target
+    mujoco.mj_forward(model, data)
+    assert env.is_success() and env.goal_distance() == 0.0
+    _, reward, terminated, truncated, info = env.step(np.zeros(9, np.float32))
+    assert info["success"] is True and type(info["success"]) is bool
+    assert -0.05 < reward <= 0.0 and reward == -info["goal_distance"]
+    assert not terminated and not truncated, "episodes end by TimeLimit only, not on success"
+
+    # The tolerance is an absolute band around the target, in the joint's own units.
+    toward_rest = np.sign(0.0 - env.target)
+    for offset, expected in ((TOLERANCE - 0.01, True), (TOLERANCE + 0.01, False)):
+        data.qpos[index] = env.target + toward_rest * offset
+        mujoco.mj_forward(model, data)
+        assert env.is_success() is expected, (task, offset)
+
+
+# -- seeding --------------------------------------------------------------------------------------
+def test_seeded_determinism(make):
+    first, second = rollout(make("ldoor-open"), 3), rollout(make("ldoor-open"), 3)
+    for (obs, info, reward), (obs2, info2, reward2) in zip(first, second, strict=True):
+        np.testing.assert_array_equal(obs["pixels"], obs2["pixels"])
+        np.testing.assert_array_equal(obs["proprio"], obs2["proprio"])
+        np.testing.assert_array_equal(info["state"], info2["state"])
+        assert reward == reward2
+    # The robot moved: the trajectory is not trivially equal.
+    assert not np.array_equal(first[0][1]["state"], first[-1][1]["state"])
+
+
+def test_seeds_differ_and_unseeded_resets_continue(make):
+    # The free camera sees the arm; at reset the model's left_cap / right_cap do not (only counters and oven).
+    env, twin = make("light-on", camera="default"), make("light-on", camera="default")
+    obs3, info3 = env.reset(seed=3)
+    obs4, info4 = env.reset(seed=4)
+    assert not np.array_equal(info3["state"], info4["state"])
+    assert not np.array_equal(obs3["pixels"], obs4["pixels"])
+    again, info_again = env.reset(seed=3)
+    np.testing.assert_array_equal(again["pixels"], obs3["pixels"])
+    # An unseeded reset draws new noise, the same sequence in two envs seeded alike.
+    next_info = env.reset()[1]
+    twin.reset(seed=3)
+    np.testing.assert_array_equal(twin.reset()[1]["state"], next_info["state"])
+    assert not np.array_equal(next_info["state"], info_again["state"])
+
+
+def test_reset_noise_bounds(make):
+    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
+
+    reference = KitchenEnv(tasks_to_complete=[])
+    start = reference.robot_env.init_qpos.copy()
+    reference.close()
+    noisy, still = make("knob1-on"), make("knob1-on", reset_noise=0)
+    for seed in range(3):
+        state = noisy.reset(seed=seed)[1]["state"]
+        assert np.all(np.abs(state[:7] - start[:7]) <= kitchen.RESET_NOISE + 1e-12)
+        np.testing.assert_array_equal(state[7:30], start[7:30])  # only the arm is perturbed
+        np.testing.assert_array_equal(still.reset(seed=seed)[1]["state"][:30], start)
+
+
+def test_fresh_process_determinism_and_clean_exit():
+    namespace: dict = {}
+    exec(DIGEST_SCRIPT, namespace)
+    here = namespace["digest"]()
+    # The child also leaves an env unclosed: exit must still print no EGL tracebacks.
+    code = DIGEST_SCRIPT + (
+        "\nprint(digest())\nleak = KitchenPixelEnv('light-on', image_size=16, camera='default')\nleak.reset(seed=0)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split()[-1] == here
+    assert "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr, proc.stderr
+
+
+# -- spaces, cameras, checker, close -------------------------------------------------------------
+def test_observation_and_info(make):
+    env = make("sdoor-open")
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    assert obs["pixels"].shape == (SIZE, SIZE, 3) and obs["pixels"].dtype == np.uint8
+    assert obs["proprio"].shape == (9,) and obs["proprio"].dtype == np.float32
+    model, data = env._sim_model_data()
+    assert info["state"].shape == (model.nq + model.nv,) == (59,) and info["state"].dtype == np.float64
+    np.testing.assert_array_equal(obs["proprio"], info["state"][:9].astype(np.float32))
+    obs, reward, _, _, info = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs) and isinstance(reward, float)
+    np.testing.assert_array_equal(info["state"], np.concatenate([data.qpos, data.qvel]))
+    assert env.action_space.shape == (9,) and env.action_space.dtype == np.float32
+    assert np.all(env.action_space.low == -1) and np.all(env.action_space.high == 1)
+
+
+def test_cameras_render_distinct_views(make):
+    frames = {}
+    for camera in CAMERAS:
+        env = make("micro-open", camera=camera)
+        assert env.camera_name == camera
+        frames[camera] = env.reset(seed=0)[0]["pixels"]
+        assert frames[camera].std() > 5, f"{camera} renders a flat image"
+    assert make("micro-open").camera_name == DEFAULT_CAMERA
+    for a, b in (("left_cap", "right_cap"), ("left_cap", "default"), ("right_cap", "default")):
+        assert not np.array_equal(frames[a], frames[b])
+
+
+def test_check_env(make):
+    check_env(make("knob1-on"))
+
+
+def test_close_frees_renderer(make):
+    env = make("light-on", camera="default")
+    env.reset(seed=0)
+    assert env._camera is not None and env._camera._renderer is not None
+    env.close()
+    assert env._camera._renderer is None
+    env.close()  # idempotent
+
+
+# -- bad input ------------------------------------------------------------------------------------
+def test_unknown_task():
+    with pytest.raises(ValueError, match=r"task='micro-opne' is not a Kitchen task\. Did you mean 'micro-open'"):
+        KitchenPixelEnv("micro-opne")
+    with pytest.raises(ValueError, match="Valid: knob1-on, light-on, sdoor-open, ldoor-open, micro-open"):
+        KitchenPixelEnv("kettle-move")
+    with pytest.raises(ValueError, match=re.escape("pass the spark-gym task name, task='micro-open'")):
+        KitchenPixelEnv("kitchen_micro_open-v3")  # R3M's env id
+    with pytest.raises(TypeError, match="task=3 must be a str"):
+        KitchenPixelEnv(3)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("subtask", "message"),
+    [
+        ("microwave", "'microwave' -> 'micro-open'"),
+        ("light switch", "'light switch' -> 'light-on'"),
+        ("slide cabinet", "'slide cabinet' -> 'sdoor-open'"),
+        ("hinge cabinet", "'hinge cabinet' checks the RIGHT hinge door.*ours 'ldoor-open' is the LEFT door"),
+        ("bottom burner", "'bottom burner' is knob 2.*ours 'knob1-on' is knob 1 .*no gymnasium-robotics subtask"),
+        ("top burner", "'top burner' is knob 4"),
+        ("kettle", "'kettle' has no spark-gym task"),
+    ],
+)
+def test_gymnasium_robotics_subtask_names(subtask, message):
+    with pytest.raises(ValueError, match=f"gymnasium-robotics FrankaKitchen subtask.*{message}"):
+        KitchenPixelEnv(subtask)
+
+
+def test_unknown_camera():
+    valid = r"camera='top_cap2' is not a Kitchen camera.*Valid: left_cap, right_cap, default"
+    with pytest.raises(ValueError, match=valid):
+        KitchenPixelEnv("light-on", camera="top_cap2")
+    with pytest.raises(ValueError, match=r"Did you mean 'left_cap'"):
+        KitchenPixelEnv("light-on", camera="left_cam")
+
+
+@pytest.mark.parametrize("noise", [-0.1, float("nan"), float("inf"), True, "0.05"])
+def test_bad_reset_noise(noise):
+    with pytest.raises(ValueError, match=re.escape(f"reset_noise={noise!r} must be a finite number >= 0")):
+        KitchenPixelEnv("light-on", reset_noise=noise)
+
+
+def test_bad_base_arguments():
+    with pytest.raises(ValueError, match="image_size=0 must be a positive int"):
+        KitchenPixelEnv("light-on", image_size=0)
+    with pytest.raises(ValueError, match="render_quality='ultra' is unknown"):
+        KitchenPixelEnv("light-on", render_quality="ultra")
