@@ -152,8 +152,8 @@ def test_seeded_determinism(make):
 
 
 def test_seeds_differ_and_unseeded_resets_continue(make):
-    # The free camera sees the arm; at reset the model's left_cap / right_cap do not (only counters and oven).
-    env, twin = make("light-on", camera="default"), make("light-on", camera="default")
+    # The default camera (left_cap, moved to R3M's pose) sees the arm, so a perturbed start shows in the pixels.
+    env, twin = make("light-on"), make("light-on")
     obs3, info3 = env.reset(seed=3)
     obs4, info4 = env.reset(seed=4)
     assert not np.array_equal(info3["state"], info4["state"])
@@ -165,6 +165,27 @@ def test_seeds_differ_and_unseeded_resets_continue(make):
     twin.reset(seed=3)
     np.testing.assert_array_equal(twin.reset()[1]["state"], next_info["state"])
     assert not np.array_equal(next_info["state"], info_again["state"])
+
+
+@pytest.mark.parametrize("camera", ["left_cap", "right_cap"])
+def test_cap_cameras_see_the_arm(make, camera):
+    import mujoco
+
+    env = make("light-on", camera=camera)
+    env.reset(seed=0)
+    model, data = env.kitchen.robot_env.model, env.kitchen.robot_env.data
+    renderer = mujoco.Renderer(model, 64, 64)
+    try:
+        renderer.enable_segmentation_rendering()
+        renderer.update_scene(data, camera=camera)
+        segmentation = renderer.render()
+    finally:
+        renderer.close()
+    geom, kind = segmentation[..., 0], segmentation[..., 1]
+    is_geom = (kind == mujoco.mjtObj.mjOBJ_GEOM) & (geom >= 0)
+    body = np.where(is_geom, model.geom_bodyid[np.clip(geom, 0, None)], -1)
+    robot = [i for i in range(model.nbody) if model.body(i).name.startswith("panda0_")]
+    assert np.isin(body, robot).mean() > 0.04  # gymnasium-robotics' own pose of these cameras shows 0
 
 
 def test_reset_noise_bounds(make):

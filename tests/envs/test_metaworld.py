@@ -175,3 +175,24 @@ def test_wraps_with_proprio_picked_up(opened):
     raw = env.unwrapped._observation()  # the same state rendered again: identical frame and proprio
     assert obs.shape == (64 + 4,)
     np.testing.assert_allclose(obs[64:], raw["proprio"], rtol=0, atol=0)
+
+
+def test_seeded_episode_repeats_in_a_fresh_process():
+    code = (
+        "import hashlib, numpy as np, gymnasium as gym, spark_gym\n"
+        "env = gym.make('SparkGym/Metaworld-drawer-open-v0', image_size=32)\n"
+        "obs, _ = env.reset(seed=5)\n"
+        "h = hashlib.sha256(obs['pixels'].tobytes())\n"
+        "for a in np.linspace(-1, 1, 8):\n"
+        "    obs, *_ = env.step(np.full(4, a, np.float32))\n"
+        "    h.update(obs['pixels'].tobytes()); h.update(obs['proprio'].tobytes())\n"
+        "print(h.hexdigest())\n"
+        "env.close()\n"
+    )
+    digests = {
+        subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=180
+        ).stdout.strip()
+        for _ in range(2)
+    }
+    assert len(digests) == 1 and len(next(iter(digests))) == 64
