@@ -21,6 +21,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
-from . import envs as _envs  # noqa: E402  (registers SparkGym/* ids; needs MUJOCO_GL set first)
+from . import envs  # noqa: F401  (registers the SparkGym/* ids; after MUJOCO_GL is set)
 
 __all__ = ["__version__"]

@@ -57,6 +57,7 @@ HORIZON = 1000
 SCORE_SCALE = 1000.0
 _MT19937_SEED_LIMIT = 2**32
 
+
 def _dm_seed(seed: int) -> int | list[int]:
     """A gymnasium seed as ``RandomState.seed`` takes it.
 
