@@ -1,5 +1,5 @@
-"""The ``spark-gym`` command. Subcommands: ``encoders``, ``envs``, ``quickstart`` (more arrive with the
-trainer, demos, BC and benchmarks)."""
+"""The ``spark-gym`` command. Subcommands: ``encoders``, ``envs``, ``quickstart``, ``train`` (more arrive
+with demos, BC and benchmarks)."""
 
 from __future__ import annotations
 
@@ -72,11 +72,17 @@ def main(argv: list[str] | None = None) -> None:
     from .quickstart import QuickstartConfig, run
 
     args = sys.argv[1:] if argv is None else argv
+    if args[:1] == ["train"]:  # its own flat CLI over SparkConfig (torchrun runs python -m spark_gym.trainer)
+        from .trainer.cli import main as train_main
+
+        train_main(args[1:])
+        return
     command = tyro.extras.subcommand_cli_from_dict(
         {"encoders": EncodersCommand, "envs": EnvsCommand, "quickstart": QuickstartConfig},
         args=args,
         prog="spark-gym",
-        description="Vision foundation models as compact features for robot control.",
+        description="Vision foundation models as compact features for robot control. "
+        "Also: spark-gym train --help (SPARK post-training).",
     )
     if isinstance(command, EncodersCommand):
         list_presets(command)

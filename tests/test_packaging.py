@@ -117,7 +117,7 @@ def test_wheel_installs_wrappers_as_a_subpackage(wheel):
     assert "spark_gym/wrappers/__init__.py" in names
     assert "spark_gym/wrappers/observation.py" in names
     assert "spark_gym/encoders/loading.py" in names
-    assert "spark_gym/envs/metaworld.py" in names
+    assert "spark_gym/envs/metaworld.py" in names and "spark_gym/trainer/train.py" in names
     assert "spark_gym/py.typed" in names
     assert not [n for n in names if n.startswith(("wrappers/", "tests/", "benchmarks/"))]
     entry_points = next(n for n in names if n.endswith("entry_points.txt"))

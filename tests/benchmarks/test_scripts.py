@@ -64,3 +64,28 @@ def test_montage(tmp_path):
     out = tmp_path / "m.png"
     run("montage.py", "--image-size", "32", "--out", str(out))
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_trainer_throughput(tmp_path):
+    out = tmp_path / "t.json"
+    run(
+        "trainer_throughput.py",
+        "--encoders",
+        "vit-micro-random",
+        "--batch",
+        "2",
+        "--repeats",
+        "1",
+        "--decoder-width",
+        "64",
+        "--decoder-depth",
+        "2",
+        "--out",
+        str(out),
+    )
+    rows = json.loads(out.read_text())["results"]
+    assert {(r["encoder"], r["precision"]) for r in rows} == {
+        ("vit-micro-random", "fp32"),
+        ("vit-micro-random", "bf16"),
+    }
+    assert all(r["pairs_per_s"] > 0 and r["step_s"] > 0 for r in rows)

@@ -1,0 +1,19 @@
+"""SPARK post-training (the paper's section 3.2): adapt any supported encoder on video so its CLS token
+becomes a compact, dynamics-aware state, while its patch tokens stay close to the original model's.
+
+Example:
+    >>> from spark_gym.trainer import SparkConfig, train
+    >>> result = train(SparkConfig(encoder="clip-b16", data=["videos/"], out_dir="runs/clip"))
+    >>> result.encoder_dir      # load_encoder(...) and SparkObservationWrapper(encoder=...) take it
+
+Command line: ``spark-gym train --help``; several processes: ``torchrun --nproc-per-node N -m spark_gym.trainer``.
+This subpackage imports torch, numpy and ``spark_gym.encoders`` only (no gymnasium, no simulator).
+"""
+
+from __future__ import annotations
+
+from .config import SparkConfig
+from .model import SparkLossConfig, SparkModel
+from .train import TrainResult, train
+
+__all__ = ["SparkConfig", "SparkLossConfig", "SparkModel", "TrainResult", "train"]

@@ -1,0 +1,68 @@
+"""Command line of the trainer (tyro over ``SparkConfig``), shared by ``spark-gym train`` and
+``python -m spark_gym.trainer`` (which ``torchrun`` runs once per process)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field
+
+from .config import SparkConfig
+
+
+@dataclass
+class TrainCommand:
+    """Post-train an encoder with SPARK (L_DA + alpha * L_R) on videos, frame arrays or rollouts."""
+
+    config: SparkConfig = field(default_factory=SparkConfig)
+    dry_run: bool = False
+    """Print the plan (parameter counts, FLOPs per pair, steps, data) and exit without training."""
+
+
+def run(command: TrainCommand) -> None:
+    from .train import init_distributed, train
+
+    cfg = command.config
+    if command.dry_run:
+        print(json.dumps(plan(cfg), indent=2))
+        return
+    result = train(cfg)
+    if init_distributed(cfg.device).main:
+        last = result.history[-1] if result.history else {}
+        print(
+            json.dumps(
+                {"encoder_dir": str(result.encoder_dir), "checkpoint": str(result.checkpoint), "last": last}, indent=2
+            )
+        )
+
+
+def plan(cfg: SparkConfig) -> dict:
+    """What a run would do, without training: model sizes, FLOPs per pair, data and schedule."""
+    from spark_gym.encoders import load_encoder
+
+    from .model import SparkModel
+    from .train import Dist, build_data
+
+    model = SparkModel(load_encoder(cfg.encoder), cfg.loss)
+    dataset, step_plan = build_data(cfg, Dist())
+    flops = model.flops_per_sample()
+    return {
+        "encoder": cfg.encoder,
+        "parameters": model.num_parameters(),
+        "flops_per_pair_forward": flops,
+        "flops_per_step_train_estimate": 3 * flops * cfg.batch_size,
+        "clips": len(dataset),
+        "steps": cfg.steps,
+        "steps_per_epoch": step_plan.steps_per_epoch,
+        "batch_size": cfg.batch_size,
+        "lr": cfg.lr * cfg.batch_size / 256,
+        "out_dir": cfg.out_dir,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    import tyro
+
+    args = sys.argv[1:] if argv is None else argv
+    # Flat flags (--encoder, --data, --visible-ratio, --repeats ...): no field name repeats across the configs.
+    run(tyro.cli(TrainCommand, args=args, prog="spark-gym train", config=(tyro.conf.OmitArgPrefixes,)))

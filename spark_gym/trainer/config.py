@@ -1,0 +1,112 @@
+"""``SparkConfig``: everything one SPARK post-training run needs, written into its ``out_dir``."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .data import PairSampling
+from .model import SparkLossConfig
+
+PRECISIONS = ("fp32", "bf16")
+
+
+@dataclass
+class SparkConfig:
+    """A SPARK post-training run (section 3.2 of the paper; defaults scaled down from section 4.2)."""
+
+    encoder: str = "vit-tiny-random"
+    """Encoder to adapt: a preset, ``hf:<id or dir>`` or a saved encoder directory."""
+    data: list[str] = field(default_factory=list)
+    """Video folders (Kinetics layout or any tree), list files (one video path per line), .npz frame arrays
+    or folders of them."""
+    out_dir: str = "runs/spark"
+    """Run folder: config.json, checkpoints/, tensorboard/, encoder/ (the result)."""
+    data_fps: float = 30.0
+    """Frame rate assumed for .npz frame arrays that do not record one."""
+    sampling: PairSampling = field(default_factory=PairSampling)
+    """Pair sampling: offsets (frames at 30 fps), repeated sampling, crop."""
+    loss: SparkLossConfig = field(default_factory=SparkLossConfig)
+    """Objective and decoder: visible ratio r, alpha, distances, decoder size, trainable blocks."""
+    batch_size: int = 64
+    """Pairs per optimizer step, over all processes (the paper: 1536). Must be a multiple of
+    sampling.repeats x world size."""
+    steps: int = 1000
+    """Optimizer steps."""
+    lr: float = 1.5e-4
+    """Base learning rate for a batch of 256 pairs; the run uses lr * batch_size / 256."""
+    min_lr_ratio: float = 0.01
+    """The cosine schedule ends at lr * min_lr_ratio."""
+    warmup_steps: int = 50
+    """Linear warm-up steps."""
+    weight_decay: float = 0.05
+    """AdamW weight decay (not applied to biases, norms, tokens and position embeddings)."""
+    betas: tuple[float, float] = (0.9, 0.95)
+    """AdamW betas."""
+    grad_clip: float = 1.0
+    """Max global gradient norm (0 disables clipping)."""
+    accum_steps: int = 1
+    """Micro-batches per optimizer step (gradient accumulation)."""
+    precision: str = "fp32"
+    """``fp32`` or ``bf16`` (autocast on CUDA and CPU; weights and optimizer stay fp32)."""
+    device: str = "cpu"
+    """``cpu`` or ``cuda``; under torchrun each process takes cuda:<LOCAL_RANK>."""
+    num_workers: int = 0
+    """DataLoader workers per process (0 decodes in the training process)."""
+    check_clips: int = 512
+    """Clips probed (length, frame rate, a decode of frame 0) before training, to fail fast on broken data;
+    0 probes all (slow on Kinetics: ~10-40 ms per clip)."""
+    seed: int = 0
+    """Seeds data sampling, masks and initialisation of the decoder."""
+    log_every: int = 10
+    """Steps between history entries / TensorBoard scalars."""
+    save_every: int = 200
+    """Steps between checkpoints (a final one is always written)."""
+    keep_last: int = 2
+    """Checkpoints kept."""
+    resume: bool = True
+    """Continue from the newest checkpoint in out_dir when there is one."""
+    tensorboard: bool = True
+    """Write TensorBoard scalars to out_dir/tensorboard (rank 0)."""
+    progress: bool = True
+    """Show a progress bar (rank 0)."""
+
+    def validate(self, world_size: int = 1) -> None:
+        """Raise ``ValueError`` naming the field, the value and the fix."""
+        if not self.data:
+            raise ValueError("SparkConfig.data is empty; pass video folders, list files or .npz frame arrays")
+        for name in ("steps", "batch_size", "accum_steps", "log_every", "save_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"SparkConfig.{name}={getattr(self, name)} must be >= 1")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"SparkConfig.precision={self.precision!r} is unknown; use 'fp32' or 'bf16'")
+        if self.lr <= 0 or not 0 <= self.min_lr_ratio <= 1 or self.warmup_steps < 0 or self.weight_decay < 0:
+            raise ValueError("SparkConfig: lr must be > 0, min_lr_ratio in [0, 1], warmup_steps and weight_decay >= 0")
+        unit = self.sampling.repeats * world_size * self.accum_steps
+        if self.batch_size < unit or self.batch_size % unit:
+            raise ValueError(
+                f"SparkConfig.batch_size={self.batch_size} must be a positive multiple of sampling.repeats "
+                f"({self.sampling.repeats}) x world size ({world_size}) x accum_steps ({self.accum_steps}) = {unit}, "
+                "so every process gets whole clips; raise batch_size or lower repeats"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def write(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=2))
+
+    def fingerprint(self) -> dict[str, Any]:
+        """Fields a resumed run must share with the checkpoint it continues."""
+        return {
+            "encoder": self.encoder,
+            "loss": dataclasses.asdict(self.loss),
+            "sampling": dataclasses.asdict(self.sampling),
+            "batch_size": self.batch_size,
+            "seed": self.seed,
+            "data": list(self.data),
+        }

@@ -1,0 +1,391 @@
+"""The SPARK training loop, as a few plain functions: ``build_optimizer``, ``build_scheduler``,
+``build_data``, ``train``. One process or many (``torchrun``: DDP, gloo on CPU, nccl on CUDA).
+
+Determinism: the clips of every step, their pairs, crops and flips, and the visible-patch masks are
+pure functions of (seed, step), drawn for the global batch and then split between processes; so a
+resumed run continues the loss sequence of an uninterrupted one exactly, and N processes compute
+the same update as one process with the same global batch.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from . import checkpoint as ckpt
+from .config import SparkConfig
+from .data import ClipSource, FrameArrays, PairDataset, VideoFolder
+from .model import SparkModel
+
+
+@dataclass
+class TrainResult:
+    """What ``train`` returns.
+
+    Attributes:
+        encoder_dir: the adapted encoder, saved with ``save_pretrained`` (load it with ``load_encoder``).
+        history: one dict per logged step: step, loss, loss_da, loss_r, lr, grad_norm, pairs_per_s.
+        checkpoint: the last checkpoint written.
+    """
+
+    encoder_dir: Path
+    history: list[dict[str, float]] = field(default_factory=list)
+    checkpoint: Path | None = None
+
+
+# -- distributed ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Dist:
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed(device: str) -> Dist:
+    """Join the process group torchrun set up (env:// rendezvous), or run alone."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world == 1:
+        return Dist()
+    import torch.distributed as tdist
+
+    if not tdist.is_initialized():
+        tdist.init_process_group(backend="nccl" if device.startswith("cuda") else "gloo")
+    return Dist(tdist.get_rank(), tdist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")))
+
+
+# -- data --------------------------------------------------------------------------------------
+class ConcatClips:
+    """Several clip sources seen as one (indices run through them in order)."""
+
+    def __init__(self, sources: list[ClipSource]) -> None:
+        self.sources = sources
+        self.offsets = np.cumsum([0] + [len(s) for s in sources])
+
+    def _locate(self, index: int) -> tuple[ClipSource, int]:
+        which = int(np.searchsorted(self.offsets, index, side="right") - 1)
+        return self.sources[which], index - int(self.offsets[which])
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def num_frames(self, index: int) -> int:
+        source, local = self._locate(index)
+        return source.num_frames(local)
+
+    def fps(self, index: int) -> float:
+        source, local = self._locate(index)
+        return source.fps(local)
+
+    def read(self, index: int, frames: Any) -> np.ndarray:
+        source, local = self._locate(index)
+        return source.read(local, frames)
+
+    def describe(self, index: int) -> str:
+        source, local = self._locate(index)
+        return source.describe(local)
+
+
+def build_source(paths: list[str], fps: float) -> ClipSource:
+    """Video folders / list files -> ``VideoFolder``; ``.npz`` files or folders of them -> ``FrameArrays``."""
+    sources: list[ClipSource] = []
+    for entry in paths:
+        path = Path(entry)
+        if not path.exists():
+            raise ValueError(f"data path {entry!r} does not exist; pass a video folder, a list file or .npz arrays")
+        if path.suffix == ".npz" or (path.is_dir() and any(path.glob("*.npz"))):
+            sources.append(FrameArrays(path, fps=fps))
+        else:
+            sources.append(VideoFolder(path))
+    return sources[0] if len(sources) == 1 else ConcatClips(sources)
+
+
+class _EpochIndexed(torch.utils.data.Dataset):
+    """Index ``epoch * n + i`` -> item ``i`` of epoch ``epoch``; works inside DataLoader workers."""
+
+    def __init__(self, dataset: PairDataset) -> None:
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, virtual: int) -> dict[str, Any]:
+        epoch, index = divmod(int(virtual), len(self.dataset))
+        return self.dataset.sample(index, epoch)
+
+
+class StepPlan:
+    """Which clips each process reads at each step: a pure function of (seed, step)."""
+
+    def __init__(self, num_clips: int, clips_per_step: int, seed: int, dist: Dist, accum_steps: int) -> None:
+        if num_clips < clips_per_step:
+            raise ValueError(
+                f"the data holds {num_clips} usable clips but one step needs {clips_per_step} "
+                "(batch_size / sampling.repeats); lower batch_size or add data"
+            )
+        self.num_clips, self.clips_per_step, self.seed = num_clips, clips_per_step, seed
+        self.dist, self.accum_steps = dist, accum_steps
+        self.steps_per_epoch = num_clips // clips_per_step
+
+    def global_clips(self, step: int) -> np.ndarray:
+        epoch, j = divmod(step, self.steps_per_epoch)
+        order = np.random.default_rng([self.seed, epoch]).permutation(self.num_clips)
+        return epoch * self.num_clips + order[j * self.clips_per_step : (j + 1) * self.clips_per_step]
+
+    def micro_batches(self, step: int) -> list[np.ndarray]:
+        """This process's virtual indices for ``step``, split into ``accum_steps`` micro-batches."""
+        mine = np.array_split(self.global_clips(step), self.dist.world)[self.dist.rank]
+        return np.array_split(mine, self.accum_steps)
+
+
+def build_data(cfg: SparkConfig, dist: Dist) -> tuple[PairDataset, StepPlan]:
+    dataset = PairDataset(build_source(cfg.data, cfg.data_fps), cfg.sampling, seed=cfg.seed)
+    dataset.check(limit=cfg.check_clips or None)
+    plan = StepPlan(len(dataset), cfg.batch_size // cfg.sampling.repeats, cfg.seed, dist, cfg.accum_steps)
+    return dataset, plan
+
+
+def _batches(dataset: PairDataset, plan: StepPlan, start: int, stop: int, cfg: SparkConfig) -> Iterator[Any]:
+    sampler = [mb.tolist() for step in range(start, stop) for mb in plan.micro_batches(step)]
+    loader = torch.utils.data.DataLoader(
+        _EpochIndexed(dataset),
+        batch_sampler=sampler,
+        num_workers=cfg.num_workers,
+        pin_memory=cfg.device.startswith("cuda"),
+        persistent_workers=cfg.num_workers > 0,
+    )
+    return iter(loader)
+
+
+# -- optimisation -------------------------------------------------------------------------------
+def build_optimizer(model: SparkModel, cfg: SparkConfig) -> torch.optim.Optimizer:
+    """AdamW over the trainable parameters; no weight decay on biases, norms, tokens, position embeddings."""
+    decay, no_decay = [], []
+    for param in model.trainable_parameters():
+        (no_decay if param.ndim < 2 else decay).append(param)
+    lr = cfg.lr * cfg.batch_size / 256
+    groups = [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=lr, betas=cfg.betas)
+
+
+def build_scheduler(optimizer: torch.optim.Optimizer, cfg: SparkConfig) -> torch.optim.lr_scheduler.LambdaLR:
+    """Linear warm-up, then cosine decay to ``min_lr_ratio`` at ``cfg.steps``."""
+
+    def factor(step: int) -> float:
+        if step < cfg.warmup_steps:
+            return (step + 1) / cfg.warmup_steps
+        progress = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+        return cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+
+
+def _global_masks(model: SparkModel, cfg: SparkConfig, step: int, rows: np.ndarray) -> tuple[torch.Tensor, ...]:
+    """The visible/masked patch indices of this process's pairs, drawn for the whole global batch."""
+    generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
+    visible, masked = model.sample_masks(cfg.batch_size, generator)
+    index = torch.as_tensor(rows, dtype=torch.long)
+    return visible[index], masked[index]
+
+
+def _rng_state() -> dict[str, Any]:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
+# -- the loop -----------------------------------------------------------------------------------
+def train(cfg: SparkConfig) -> TrainResult:
+    """Post-train ``cfg.encoder`` with SPARK; return where the adapted encoder was saved.
+
+    Resumes from the newest checkpoint in ``cfg.out_dir`` when ``cfg.resume`` is set. Stops with
+    ``FloatingPointError`` if the loss becomes NaN or infinite, keeping the last good checkpoint.
+    """
+    from spark_gym.encoders import load_encoder
+
+    dist = init_distributed(cfg.device)
+    cfg.validate(dist.world)
+    device = f"cuda:{dist.local_rank}" if cfg.device.startswith("cuda") and dist.world > 1 else cfg.device
+    out = Path(cfg.out_dir)
+    folder = out / "checkpoints"
+    torch.manual_seed(cfg.seed)
+    model = SparkModel(load_encoder(cfg.encoder, device=device), cfg.loss).to(device)
+    optimizer = build_optimizer(model, cfg)
+    scheduler = build_scheduler(optimizer, cfg)
+    dataset, plan = build_data(cfg, dist)
+    start, history = 0, []
+    existing = ckpt.list_checkpoints(folder) if cfg.resume else []
+    if existing:
+        state = ckpt.load(existing[-1], cfg.fingerprint())
+        missing, unexpected = model.load_state_dict(state["model"], strict=False)
+        # The frozen copy is not saved (it is rebuilt from cfg.encoder); anything else missing is damage.
+        if unexpected or any(not key.startswith("frozen.") for key in missing):
+            raise ValueError(
+                f"checkpoint {str(existing[-1])!r} does not match the model: missing "
+                f"{[k for k in missing if not k.startswith('frozen.')][:3]}, unexpected {unexpected[:3]}"
+            )
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        _set_rng_state(state["rng"])
+        start, history = int(state["step"]), list(state["history"])
+    if dist.main:
+        cfg.write(out / "config.json")
+    wrapped: nn.Module = model
+    if dist.world > 1:
+        wrapped = nn.parallel.DistributedDataParallel(model, device_ids=[dist.local_rank] if "cuda" in device else None)
+    writer = _tensorboard(out, cfg, dist)
+    bar = _progress(cfg, dist, start)
+    pairs_per_micro = cfg.batch_size // (dist.world * cfg.accum_steps)
+    last_checkpoint: Path | None = existing[-1] if existing else None
+    batches = _batches(dataset, plan, start, cfg.steps, cfg) if start < cfg.steps else iter(())
+    model.train()
+    model.frozen.eval()
+    tick = time.perf_counter()
+    for step in range(start, cfg.steps):
+        optimizer.zero_grad(set_to_none=True)
+        totals = {"loss": 0.0, "loss_da": 0.0, "loss_r": 0.0}
+        for micro in range(cfg.accum_steps):
+            batch = next(batches)
+            frames = batch["frames"].to(device, non_blocking=True).flatten(0, 1)  # (pairs, 2, 3, S, S)
+            first = (dist.rank * cfg.accum_steps + micro) * pairs_per_micro
+            visible, masked = _global_masks(model, cfg, step, np.arange(first, first + frames.shape[0]))
+            with _autocast(cfg, device):
+                output = wrapped(frames[:, 0], frames[:, 1], masks=(visible.to(device), masked.to(device)))
+            (output.loss / cfg.accum_steps).backward()
+            for key in totals:
+                totals[key] += float(getattr(output, key).detach()) / cfg.accum_steps
+        totals = _all_reduce_mean(totals, dist)
+        if not all(math.isfinite(v) for v in totals.values()):
+            raise FloatingPointError(
+                f"the loss became {totals['loss']} at step {step}; the last good checkpoint is {last_checkpoint}. "
+                "Lower lr, keep grad_clip on, or train in fp32"
+            )
+        params = model.trainable_parameters()
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip if cfg.grad_clip > 0 else math.inf))
+        optimizer.step()
+        scheduler.step()
+        done = step + 1
+        if done % cfg.log_every == 0 or done == cfg.steps:
+            now = time.perf_counter()
+            entry = {
+                "step": done,
+                **totals,
+                "lr": optimizer.param_groups[0]["lr"],
+                "grad_norm": grad_norm,
+                "pairs_per_s": cfg.batch_size * (done - max(start, done - cfg.log_every)) / (now - tick),
+            }
+            tick = now
+            history.append(entry)
+            if writer is not None:
+                for key, value in entry.items():
+                    if key != "step":
+                        writer.add_scalar(f"train/{key}", value, done)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{totals['loss']:.4f}", lr=f"{optimizer.param_groups[0]['lr']:.2e}")
+        if dist.main and (done % cfg.save_every == 0 or done == cfg.steps):
+            last_checkpoint = _save(model, optimizer, scheduler, cfg, done, history, folder)
+    if bar is not None:
+        bar.close()
+    if writer is not None:
+        writer.close()
+    encoder_dir = out / "encoder"
+    if dist.main:
+        (out / "history.json").write_text(json.dumps(history, indent=1))
+        model.encoder.save_pretrained(
+            encoder_dir,
+            provenance={
+                "trainer": "spark",
+                "steps": cfg.steps,
+                "batch_size": cfg.batch_size,
+                "data": list(cfg.data),
+                "base": cfg.encoder,
+                "loss": {k: v for k, v in vars(cfg.loss).items()},
+            },
+        )
+    if dist.world > 1:
+        import torch.distributed as tdist
+
+        tdist.barrier()
+    return TrainResult(encoder_dir=encoder_dir, history=history, checkpoint=last_checkpoint)
+
+
+def _save(
+    model: SparkModel, optimizer: Any, scheduler: Any, cfg: SparkConfig, step: int, history: list, folder: Path
+) -> Path:
+    trainable = {k: v for k, v in model.state_dict().items() if not k.startswith("frozen.")}
+    bad = [k for k, v in trainable.items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:
+        previous = ckpt.list_checkpoints(folder)
+        raise FloatingPointError(
+            f"parameters became nan/inf at step {step} ({bad[0]} and {len(bad) - 1} more); not saved. The last good "
+            f"checkpoint is {previous[-1] if previous else None}. Lower lr, keep grad_clip on, or train in fp32"
+        )
+    state = {
+        "model": trainable,
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "step": step,
+        "history": history,
+        "rng": _rng_state(),
+        "fingerprint": cfg.fingerprint(),
+    }
+    path = ckpt.save_atomic(state, ckpt.checkpoint_path(folder, step))
+    ckpt.rotate(folder, cfg.keep_last)
+    return path
+
+
+def _autocast(cfg: SparkConfig, device: str):
+    if cfg.precision == "bf16":
+        return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
+    import contextlib
+
+    return contextlib.nullcontext()
+
+
+def _all_reduce_mean(values: dict[str, float], dist: Dist) -> dict[str, float]:
+    if dist.world == 1:
+        return values
+    import torch.distributed as tdist
+
+    tensor = torch.tensor(list(values.values()), dtype=torch.float64)
+    tdist.all_reduce(tensor)
+    return dict(zip(values, (tensor / dist.world).tolist(), strict=True))
+
+
+def _tensorboard(out: Path, cfg: SparkConfig, dist: Dist) -> Any:
+    if not (cfg.tensorboard and dist.main):
+        return None
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is in the train extra
+        return None
+    return SummaryWriter(str(out / "tensorboard"))
+
+
+def _progress(cfg: SparkConfig, dist: Dist, start: int) -> Any:
+    if not (cfg.progress and dist.main):
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=cfg.steps, initial=start, desc="spark", unit="step", dynamic_ncols=True)

@@ -1,0 +1,259 @@
+"""The training loop end to end on real small encoders and real frame files: learning, exact resume
+after kill -9, atomic checkpoints, NaN stops, torchrun DDP equivalence, the result in a wrapper."""
+
+from __future__ import annotations
+
+import ast
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from spark_gym.encoders import load_encoder
+from spark_gym.trainer import SparkConfig, train
+from spark_gym.trainer import checkpoint as ckpt
+from spark_gym.trainer.data import PairSampling
+from spark_gym.trainer.model import SparkLossConfig
+
+ROOT = Path(__file__).resolve().parents[2]
+ENCODER = "vit-micro-random"  # 32 px, 16 patches of 8 px, D = 64
+
+
+def moving_square_clips(folder: Path, count: int = 4, frames: int = 120, size: int = 32) -> Path:
+    """``count`` .npz clips of a bright square moving across a dark background, 30 fps."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+    for c in range(count):
+        clip = np.full((frames, size, size, 3), 20, np.uint8)
+        x0, y0 = rng.integers(0, size - 8, 2)
+        vx, vy = rng.choice([-1, 1], 2) * rng.uniform(0.1, 0.3, 2)
+        for t in range(frames):
+            x = int(x0 + vx * t) % (size - 8)
+            y = int(y0 + vy * t) % (size - 8)
+            clip[t, y : y + 8, x : x + 8] = (230, 200, 40)
+        np.savez(folder / f"clip{c}.npz", frames=clip)
+    return folder
+
+
+def config(tmp_path: Path, clip_dir: Path, **overrides) -> SparkConfig:
+    base = dict(
+        encoder=ENCODER,
+        data=[str(clip_dir)],
+        out_dir=str(tmp_path / "run"),
+        batch_size=8,
+        steps=6,
+        warmup_steps=2,
+        lr=1e-3,
+        log_every=1,
+        save_every=3,
+        progress=False,
+        tensorboard=False,
+        sampling=PairSampling(image_size=32, repeats=4),
+        loss=SparkLossConfig(decoder_width=64, decoder_depth=2, decoder_heads=4),
+    )
+    base.update(overrides)
+    return SparkConfig(**base)
+
+
+def cli_args(cfg: SparkConfig) -> list[str]:
+    return [
+        "--encoder", cfg.encoder, "--data", *cfg.data, "--out-dir", cfg.out_dir, "--batch-size", str(cfg.batch_size),
+        "--steps", str(cfg.steps), "--warmup-steps", str(cfg.warmup_steps), "--lr", str(cfg.lr), "--log-every", "1",
+        "--save-every", str(cfg.save_every), "--no-progress", "--no-tensorboard", "--image-size", "32",
+        "--repeats", "4", "--decoder-width", "64", "--decoder-depth", "2", "--decoder-heads", "4",
+    ]  # fmt: skip
+
+
+def one_thread_env() -> dict[str, str]:
+    # Same thread count in every run: CPU kernels may sum in another order with more threads.
+    return {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@pytest.fixture(scope="module")
+def clips(tmp_path_factory) -> Path:
+    return moving_square_clips(tmp_path_factory.mktemp("clips"))
+
+
+def test_training_lowers_the_loss_and_the_result_loads(tmp_path, clips):
+    result = train(config(tmp_path, clips, steps=20, save_every=10))
+    losses = [h["loss"] for h in result.history]
+    assert len(losses) == 20 and all(np.isfinite(losses))
+    assert np.mean(losses[-4:]) < np.mean(losses[:4])
+    assert {"step", "loss", "loss_da", "loss_r", "lr", "grad_norm", "pairs_per_s"} <= set(result.history[0])
+    assert result.history[0]["loss_r"] == pytest.approx(0.0, abs=1e-6)  # f_theta starts equal to f_theta0
+    config_json = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config_json["encoder"] == ENCODER and config_json["sampling"]["repeats"] == 4
+    adapted = load_encoder(result.encoder_dir)
+    base = load_encoder(ENCODER)
+    assert adapted.provenance["trainer"] == "spark" and adapted.provenance["steps"] == 20
+    changed = [
+        not torch.equal(a, b) for a, b in zip(adapted.state_dict().values(), base.state_dict().values(), strict=True)
+    ]
+    assert any(changed)
+
+
+def test_result_works_in_the_observation_wrapper(tmp_path, clips):
+    import gymnasium as gym
+
+    import spark_gym  # noqa: F401
+    from spark_gym.wrappers import SparkObservationWrapper
+
+    result = train(config(tmp_path, clips, steps=2, save_every=2))
+    env = SparkObservationWrapper(
+        gym.make("SparkGym/Metaworld-reach-v0", image_size=32), encoder=str(result.encoder_dir)
+    )
+    try:
+        obs, _ = env.reset(seed=0)
+        assert obs.shape == (64 + 4,) and np.isfinite(obs).all()
+    finally:
+        env.close()
+
+
+def test_kill_minus_9_then_resume_matches_an_uninterrupted_run(tmp_path, clips):
+    reference = config(tmp_path / "a", clips, steps=9, save_every=3)
+    subprocess.run(
+        [sys.executable, "-m", "spark_gym.trainer", *cli_args(reference)],
+        check=True,
+        env=one_thread_env(),
+        capture_output=True,
+        timeout=600,
+    )
+    expected = [h["loss"] for h in json.loads((Path(reference.out_dir) / "history.json").read_text())]
+
+    killed = config(tmp_path / "b", clips, steps=9, save_every=3)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "spark_gym.trainer", *cli_args(killed)],
+        env=one_thread_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    folder = Path(killed.out_dir) / "checkpoints"
+    deadline = time.time() + 300
+    while not ckpt.list_checkpoints(folder) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    saved = ckpt.list_checkpoints(folder)
+    assert saved and int(saved[-1].stem.split("-")[1]) < 9, "the run finished before it could be killed"
+    subprocess.run(
+        [sys.executable, "-m", "spark_gym.trainer", *cli_args(killed)],
+        check=True,
+        env=one_thread_env(),
+        capture_output=True,
+        timeout=600,
+    )
+    resumed = [h["loss"] for h in json.loads((Path(killed.out_dir) / "history.json").read_text())]
+    assert resumed == expected  # bit-exact on CPU
+
+
+def test_interrupted_checkpoint_write_leaves_nothing_loadable(tmp_path):
+    class Explodes:
+        def __reduce__(self):
+            raise KeyboardInterrupt("killed while pickling")
+
+    target = tmp_path / "step-00000001.pt"
+    with pytest.raises(KeyboardInterrupt):
+        ckpt.save_atomic({"weights": torch.zeros(1000), "boom": Explodes()}, target)
+    assert not target.exists() and list(tmp_path.iterdir()) == []
+    assert ckpt.list_checkpoints(tmp_path) == []
+
+
+def test_nan_loss_stops_and_keeps_a_good_checkpoint(tmp_path, clips):
+    cfg = config(tmp_path, clips, steps=30, save_every=1, lr=1e9, grad_clip=0.0, warmup_steps=0)
+    with pytest.raises(FloatingPointError, match=r"(loss became|parameters became) (nan|inf).*last good checkpoint"):
+        train(cfg)
+    saved = ckpt.list_checkpoints(Path(cfg.out_dir) / "checkpoints")
+    state = torch.load(saved[-1], weights_only=False)
+    assert all(torch.isfinite(v).all() for v in state["model"].values() if v.is_floating_point())
+
+
+def test_resume_refuses_a_checkpoint_from_another_run(tmp_path, clips):
+    train(config(tmp_path, clips, steps=3, save_every=3))
+    with pytest.raises(
+        ValueError,
+        match=r"is from another run \(encoder: checkpoint 'vit-micro-random' vs now "
+        r"'clip-tiny-random'",
+    ):
+        train(config(tmp_path, clips, steps=6, encoder="clip-tiny-random"))
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes_equal_one_process(tmp_path, clips):
+    one = config(tmp_path / "one", clips, steps=3, save_every=3)
+    two = config(tmp_path / "two", clips, steps=3, save_every=3)
+    subprocess.run(
+        [sys.executable, "-m", "spark_gym.trainer", *cli_args(one)],
+        check=True,
+        env=one_thread_env(),
+        capture_output=True,
+        timeout=600,
+    )
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2"]
+    out = subprocess.run(
+        [*torchrun, "-m", "spark_gym.trainer", *cli_args(two)],
+        env=one_thread_env(),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    a, b = load_encoder(Path(one.out_dir) / "encoder"), load_encoder(Path(two.out_dir) / "encoder")
+    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        torch.testing.assert_close(x, y, atol=1e-5, rtol=1e-4, msg=name)
+    la = [h["loss"] for h in json.loads((Path(one.out_dir) / "history.json").read_text())]
+    lb = [h["loss"] for h in json.loads((Path(two.out_dir) / "history.json").read_text())]
+    np.testing.assert_allclose(la, lb, rtol=1e-5)
+
+
+def test_bad_input(tmp_path, clips):
+    with pytest.raises(ValueError, match=r"data is empty"):
+        train(config(tmp_path, clips, data=[]))
+    with pytest.raises(ValueError, match=r"data path '.*nowhere' does not exist"):
+        train(config(tmp_path, clips, data=[str(tmp_path / "nowhere")]))
+    with pytest.raises(ValueError, match=r"batch_size=6 must be a positive multiple of sampling.repeats \(4\)"):
+        train(config(tmp_path, clips, batch_size=6))
+    with pytest.raises(ValueError, match=r"batch_size=4 must be a positive multiple .* world size \(2\)"):
+        config(tmp_path, clips, batch_size=4).validate(world_size=2)
+    with pytest.raises(ValueError, match=r"holds 4 usable clips but one step needs 8"):
+        train(config(tmp_path, clips, batch_size=32))
+    with pytest.raises(ValueError, match=r"precision='fp16' is unknown"):
+        train(config(tmp_path, clips, precision="fp16"))
+
+
+def test_trainer_imports_only_torch_numpy_and_encoders():
+    allowed = {"torch", "numpy", "spark_gym", "av", "tqdm", "tyro", "h5py"} | set(sys.stdlib_module_names)
+    for path in (ROOT / "spark_gym" / "trainer").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                names = [node.module or ""]
+            else:
+                continue
+            for name in names:
+                assert name.split(".")[0] in allowed, f"{path.name} imports {name}"
+                if name.startswith("spark_gym."):
+                    assert name.split(".")[1] in ("encoders", "errors", "trainer"), f"{path.name} imports {name}"
+
+
+def test_cli_dry_run_prints_the_plan(tmp_path, clips):
+    cfg = config(tmp_path, clips)
+    out = subprocess.run(
+        [sys.executable, "-m", "spark_gym.cli", "train", *cli_args(cfg), "--dry-run"],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    plan = json.loads(out.stdout)
+    assert plan["clips"] == 4 and plan["steps"] == 6 and plan["batch_size"] == 8
+    assert plan["parameters"]["frozen"] == plan["parameters"]["encoder_total"] > 0
+    assert plan["flops_per_pair_forward"] > 0
+    assert not (Path(cfg.out_dir) / "checkpoints").exists()  # nothing trained
