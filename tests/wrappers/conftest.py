@@ -15,9 +15,29 @@ ENCODER = "vit-micro-random"
 CAMERA = {"distance": 2.04, "lookat": [0.0, 0.0, 0.3]}
 
 
+class CurrentGLContext(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Makes the env's own GL context current before each render.
+
+    gymnasium's MuJoCo OffScreenViewer makes its context current only when it is created, then renders into
+    whatever context is current; once another context has been made current or freed (another env, a garbage-
+    collected renderer), its frames depend on that. spark-gym's own envs render through mujoco.Renderer, which
+    makes its context current on every frame; this test fixture does the same for gymnasium's envs.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+
+    def render(self):
+        if self.env.render_mode == "rgb_array":
+            self.env.unwrapped.mujoco_renderer._get_viewer(render_mode="rgb_array").make_context_current()
+        return self.env.render()
+
+
 def pendulum(render: str | None = "rgb_array") -> gym.Env:
     """InvertedPendulum-v5 with render_mode rgb_array at 32 px; terminates within ~10-40 random steps."""
-    return gym.make("InvertedPendulum-v5", render_mode=render, width=SIZE, height=SIZE, default_camera_config=CAMERA)
+    env = gym.make("InvertedPendulum-v5", render_mode=render, width=SIZE, height=SIZE, default_camera_config=CAMERA)
+    return CurrentGLContext(env)
 
 
 def pendulum_dict() -> gym.Env:
@@ -64,7 +84,7 @@ def pendulum_vec(num_envs: int, render_only: bool = False, **vector_kwargs) -> g
         height=SIZE,
         default_camera_config=CAMERA,
         vector_kwargs=vector_kwargs,
-        wrappers=[lambda e: gym.wrappers.AddRenderObservation(e, render_only=render_only)],
+        wrappers=[CurrentGLContext, lambda e: gym.wrappers.AddRenderObservation(e, render_only=render_only)],
     )
 
 
