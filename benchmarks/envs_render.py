@@ -10,17 +10,16 @@ Run: ``python benchmarks/envs_render.py`` (``--help`` for options).
 
 from __future__ import annotations
 
-import json
 import os
-import platform
 import statistics
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import tyro
+from results_io import write_results
 from rich.console import Console
 from rich.table import Table
 
@@ -90,16 +89,7 @@ def main(args: Args) -> list[dict]:
     for r in rows:
         table.add_row(r["env_id"], str(r["size"]), f"{r['fast_ms']:.1f}", f"{r['full_ms']:.1f}", f"{r['speedup']:.2f}x")
     console.print(table)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    record = {
-        "benchmark": "envs_render",
-        "args": asdict(args),
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "numpy": np.__version__},
-        "results": rows,
-    }
-    out.write_text(json.dumps(record, indent=2))
-    print(f"wrote {out}")
+    write_results("envs_render", args, rows, args.out, numpy=np.__version__)
     return rows
 
 

@@ -14,17 +14,16 @@ Run: ``python benchmarks/trainer_throughput.py`` (``--help`` for options).
 from __future__ import annotations
 
 import contextlib
-import json
 import os
-import platform
 import resource
 import statistics
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 import tyro
+from results_io import write_results
 from rich.console import Console
 from rich.table import Table
 
@@ -150,20 +149,7 @@ def main(args: Args) -> list[dict]:
             f"{r['peak_rss_mb']:.0f}",
         )
     Console(width=150).print(table)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(
-        json.dumps(
-            {
-                "benchmark": "trainer_throughput",
-                "args": asdict(args),
-                "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "torch": torch.__version__},
-                "results": rows,
-            },
-            indent=2,
-        )
-    )
-    print(f"wrote {out}")
+    write_results("trainer_throughput", args, rows, args.out, torch=torch.__version__)
     return rows
 
 

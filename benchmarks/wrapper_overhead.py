@@ -18,18 +18,16 @@ Run: ``python benchmarks/wrapper_overhead.py`` (``--help`` for options).
 
 from __future__ import annotations
 
-import json
-import os
-import platform
 import statistics
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
 import tyro
+from results_io import write_results
 from rich.console import Console
 from rich.table import Table
 
@@ -204,22 +202,9 @@ def main(args: Args) -> list[dict]:
             f"{r['ratio_vs_inline']:.3f}",
         )
     Console(width=140).print(table)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    record = {
-        "benchmark": "wrapper_overhead",
-        "args": asdict(args),
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor(),
-            "cpus": os.cpu_count(),
-            "torch": torch.__version__,
-            "torch_threads": torch.get_num_threads(),
-        },
-        "results": rows,
-    }
-    out.write_text(json.dumps(record, indent=2))
-    print(f"wrote {out}")
+    write_results(
+        "wrapper_overhead", args, rows, args.out, torch=torch.__version__, torch_threads=torch.get_num_threads()
+    )
     return rows
 
 
