@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.utils.checkpoint
 from torch import nn
 
 from .families import Family
@@ -116,6 +117,8 @@ class SparkEncoder(nn.Module):
         self.base = base
         self.dtype = parse_dtype(dtype)
         self.provenance: dict[str, Any] = dict(provenance or {})
+        # Recompute each block's activations in the backward pass (training memory); no effect without gradients.
+        self.gradient_checkpointing = False
         self.eval()
 
     # -- geometry ------------------------------------------------------------------------------
@@ -192,8 +195,12 @@ class SparkEncoder(nn.Module):
             prefix = self.family.prefix(self.backbone)
             seq = tokens if prefix is None else torch.cat([prefix.expand(tokens.shape[0], -1, -1), tokens], dim=1)
             hidden = self.family.pre_blocks(self.backbone, seq)
+            checkpointing = self.gradient_checkpointing and torch.is_grad_enabled()
             for block in self.blocks:
-                hidden = block(hidden, None)
+                if checkpointing:
+                    hidden = torch.utils.checkpoint.checkpoint(block, hidden, None, use_reentrant=False)
+                else:
+                    hidden = block(hidden, None)
             cls, patches = self.family.finish(self.backbone, hidden)
         return EncoderOutput(cls=cls, patches=patches)
 

@@ -6,14 +6,31 @@ Example:
     >>> result = train(SparkConfig(encoder="clip-b16", data=["videos/"], out_dir="runs/clip"))
     >>> result.encoder_dir      # load_encoder(...) and SparkObservationWrapper(encoder=...) take it
 
+Objectives: ``"spark"`` (default), and the paper's Table 6 baselines ``"mae"`` and ``"siammae"``
+(``SparkConfig.objective``). Data: video folders, frame arrays, or ``register_source`` for anything else.
+
 Command line: ``spark-gym train --help``; several processes: ``torchrun --nproc-per-node N -m spark_gym.trainer``.
 This subpackage imports torch, numpy and ``spark_gym.encoders`` only (no gymnasium, no simulator).
 """
 
 from __future__ import annotations
 
+from .baselines import MAEModel, SiamMAEModel
 from .config import SparkConfig
 from .model import SparkLossConfig, SparkModel
+from .objective import OBJECTIVES, build_model
+from .sources import register_source
 from .train import TrainResult, train
 
-__all__ = ["SparkConfig", "SparkLossConfig", "SparkModel", "TrainResult", "train"]
+__all__ = [
+    "OBJECTIVES",
+    "MAEModel",
+    "SiamMAEModel",
+    "SparkConfig",
+    "SparkLossConfig",
+    "SparkModel",
+    "TrainResult",
+    "build_model",
+    "register_source",
+    "train",
+]

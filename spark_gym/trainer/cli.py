@@ -12,7 +12,8 @@ from .config import SparkConfig
 
 @dataclass
 class TrainCommand:
-    """Post-train an encoder with SPARK (L_DA + alpha * L_R) on videos, frame arrays or rollouts."""
+    """Post-train an encoder with SPARK (L_DA + alpha * L_R), or a Table 6 baseline (--objective mae|siammae), on
+    videos, frame arrays or rollouts."""
 
     config: SparkConfig = field(default_factory=SparkConfig)
     dry_run: bool = False
@@ -40,17 +41,18 @@ def plan(cfg: SparkConfig) -> dict:
     """What a run would do, without training: model sizes, FLOPs per pair, data and schedule."""
     from spark_gym.encoders import load_encoder
 
-    from .model import SparkModel
+    from .objective import build_model
     from .train import Dist, build_data
 
-    model = SparkModel(load_encoder(cfg.encoder), cfg.loss)
+    model = build_model(load_encoder(cfg.encoder), cfg.objective, cfg.loss)
     dataset, step_plan = build_data(cfg, Dist())
     flops = model.flops_per_sample()
     return {
         "encoder": cfg.encoder,
+        "objective": cfg.objective,
         "parameters": model.num_parameters(),
         "flops_per_pair_forward": flops,
-        "flops_per_step_train_estimate": 3 * flops * cfg.batch_size,
+        "flops_per_step_train_estimate": model.train_flops_per_sample() * cfg.batch_size,
         "clips": len(dataset),
         "steps": cfg.steps,
         "steps_per_epoch": step_plan.steps_per_epoch,

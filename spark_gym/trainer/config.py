@@ -10,6 +10,7 @@ from typing import Any
 
 from .data import PairSampling
 from .model import SparkLossConfig
+from .objective import check_objective
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -20,9 +21,13 @@ class SparkConfig:
 
     encoder: str = "vit-tiny-random"
     """Encoder to adapt: a preset, ``hf:<id or dir>`` or a saved encoder directory."""
+    objective: str = "spark"
+    """``spark`` (the paper's L_DA + alpha L_R), or the Table 6 baselines ``mae`` (masked autoencoding of x_t) and
+    ``siammae`` (predict the masked x_{t+k} from x_t); same data, optimiser and schedule."""
     data: list[str] = field(default_factory=list)
-    """Video folders (Kinetics layout or any tree), list files (one video path per line), .npz frame arrays
-    or folders of them."""
+    """Video folders (Kinetics layout or any tree), list files (one video path per line), .npz / .h5 frame arrays
+    or folders of them, or ``<scheme>:<spec>`` for a source registered with ``register_source`` (e.g. env
+    rollouts)."""
     out_dir: str = "runs/spark"
     """Run folder: config.json, checkpoints/, tensorboard/, encoder/ (the result)."""
     data_fps: float = 30.0
@@ -54,6 +59,12 @@ class SparkConfig:
     """``fp32`` or ``bf16`` (autocast on CUDA and CPU; weights and optimizer stay fp32)."""
     device: str = "cpu"
     """``cpu`` or ``cuda``; under torchrun each process takes cuda:<LOCAL_RANK>."""
+    activation_checkpointing: bool = False
+    """Recompute block activations in the backward pass (encoder and decoder): ~1/3 more compute, far less
+    memory; for large batches or encoders on a GPU."""
+    compile: str | None = None
+    """``torch.compile`` the model with this backend: ``inductor`` (the fast one; the first steps compile for
+    minutes, on CPU with a C++ compiler), ``aot_eager`` (graph capture only, quick to start), or None (eager)."""
     num_workers: int = 0
     """DataLoader workers per process (0 decodes in the training process)."""
     check_clips: int = 512
@@ -73,9 +84,22 @@ class SparkConfig:
     """Write TensorBoard scalars to out_dir/tensorboard (rank 0)."""
     progress: bool = True
     """Show a progress bar (rank 0)."""
+    wandb_project: str | None = None
+    """Also log to Weights & Biases under this project (rank 0; ``pip install wandb``; ``WANDB_MODE=offline``
+    works without a network)."""
 
     def validate(self, world_size: int = 1) -> None:
         """Raise ``ValueError`` naming the field, the value and the fix."""
+        check_objective(self.objective)
+        if self.compile is not None:
+            import torch._dynamo
+
+            backends = torch._dynamo.list_backends(exclude_tags=())
+            if self.compile not in backends:
+                raise ValueError(
+                    f"SparkConfig.compile={self.compile!r} is not a torch.compile backend; use 'inductor', "
+                    f"'aot_eager' or None (available: {', '.join(backends)})"
+                )
         if not self.data:
             raise ValueError("SparkConfig.data is empty; pass video folders, list files or .npz frame arrays")
         for name in ("steps", "batch_size", "accum_steps", "log_every", "save_every"):
@@ -104,6 +128,7 @@ class SparkConfig:
         """Fields a resumed run must share with the checkpoint it continues."""
         return {
             "encoder": self.encoder,
+            "objective": self.objective,
             "loss": dataclasses.asdict(self.loss),
             "sampling": dataclasses.asdict(self.sampling),
             "batch_size": self.batch_size,

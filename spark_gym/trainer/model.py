@@ -17,27 +17,20 @@ from __future__ import annotations
 
 import copy
 import math
-import re
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
-from torch import nn
 
 from spark_gym.encoders import SparkEncoder
 
 from .decoder import SparkDecoder
+from .objective import PostTrainingObjective, last_blocks
 
 __all__ = ["DISTANCES", "SparkDecoder", "SparkLossConfig", "SparkModel", "SparkOutput", "patch_distance"]
 
 DISTANCES = ("mse", "cosine", "smooth_l1")
 FROZEN_DTYPES = ("float32", "bfloat16")
-_TRAINABLE = re.compile(r"last:(\d+)")
-# Parameters of the backends' models that the encoder contract never runs (ViT's pooler, DINOv2's mask token for
-# iBOT): they would sit in the optimizer without gradients, so they are frozen.
-_UNUSED = ("pooler.", "embeddings.mask_token")
-# Top-level backbone modules that run before the blocks; with trainable="last:<n>" they stay frozen.
-_BEFORE_BLOCKS = ("embeddings", "pre_layrnorm")
 
 
 @dataclass
@@ -62,6 +55,10 @@ class SparkLossConfig:
             blocks and the modules after them (final norm, SigLIP's pooling head); embeddings stay frozen.
         frozen_dtype: ``"float32"``, or ``"bfloat16"`` to run f_theta0 under bf16 autocast (its outputs are cast
             back to float32).
+        mask_ratio: the masked share of the frame for the Table 6 baselines (``objective="mae"``: of x_t,
+            ``"siammae"``: of x_{t+k}); ``None`` takes each method's own default, MAE 0.75 and SiamMAE 0.95. SPARK
+            uses ``visible_ratio`` instead. The baselines reconstruct the encoder's normalised input pixels, per
+            patch layer-normed when ``normalize_targets`` (MAE's ``norm_pix_loss``), with ``distance_da``.
     """
 
     visible_ratio: float = 0.1
@@ -75,6 +72,7 @@ class SparkLossConfig:
     decoder_mlp_ratio: float = 4.0
     trainable: str = "all"
     frozen_dtype: str = "float32"
+    mask_ratio: float | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 < self.visible_ratio < 1.0:
@@ -107,6 +105,11 @@ class SparkLossConfig:
         if not self.decoder_mlp_ratio > 0:
             raise ValueError(f"decoder_mlp_ratio={self.decoder_mlp_ratio!r} must be > 0 (default 4.0)")
         self.last_blocks()  # validates the trainable string
+        if self.mask_ratio is not None and not 0.0 < self.mask_ratio < 1.0:
+            raise ValueError(
+                f"mask_ratio={self.mask_ratio!r} must lie strictly between 0 and 1, or be None for the method's own "
+                "default (MAE 0.75, SiamMAE 0.95)"
+            )
         if self.frozen_dtype not in FROZEN_DTYPES:
             raise ValueError(
                 f"frozen_dtype={self.frozen_dtype!r} is not supported; use one of {', '.join(map(repr, FROZEN_DTYPES))}"
@@ -114,15 +117,7 @@ class SparkLossConfig:
 
     def last_blocks(self) -> int | None:
         """``None`` for ``trainable="all"``, else the n of ``"last:<n>"``; ``ValueError`` for anything else."""
-        if self.trainable == "all":
-            return None
-        match = _TRAINABLE.fullmatch(self.trainable) if isinstance(self.trainable, str) else None
-        if match is None or int(match.group(1)) < 1:
-            raise ValueError(
-                f"trainable={self.trainable!r} is not understood; use 'all' or 'last:<n>' with n >= 1 blocks "
-                "(e.g. 'last:2')"
-            )
-        return int(match.group(1))
+        return last_blocks(self.trainable)
 
     def num_visible(self, num_patches: int) -> int:
         """K = floor(r N), with a 1e-9 guard so that e.g. 0.29 * 100 gives 29, not 28."""
@@ -152,6 +147,11 @@ class SparkOutput:
     pred: torch.Tensor
     target: torch.Tensor
     cls: torch.Tensor
+
+    @property
+    def terms(self) -> dict[str, torch.Tensor]:
+        """The loss terms the trainer logs beside ``loss``."""
+        return {"loss_da": self.loss_da, "loss_r": self.loss_r}
 
 
 def patch_distance(pred: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
@@ -187,7 +187,7 @@ def _normalize(tokens: torch.Tensor) -> torch.Tensor:
     return F.layer_norm(tokens.float(), (tokens.shape[-1],), eps=1e-6)
 
 
-class SparkModel(nn.Module):
+class SparkModel(PostTrainingObjective):
     """f_theta, f_theta0 and d_phi together, returning the SPARK loss for a batch of frame pairs.
 
     Args:
@@ -208,75 +208,24 @@ class SparkModel(nn.Module):
         >>> out.loss.backward(); opt.step()
     """
 
+    name = "spark"
+
     def __init__(self, encoder: SparkEncoder, cfg: SparkLossConfig | None = None) -> None:
-        super().__init__()
         cfg = SparkLossConfig() if cfg is None else cfg
-        num_patches = encoder.num_patches
-        visible = cfg.num_visible(num_patches)
-        if not 0 < visible < num_patches:
-            raise ValueError(
-                f"visible_ratio={cfg.visible_ratio} gives K = floor({cfg.visible_ratio} * {num_patches}) = {visible} "
-                f"visible patches of N = {num_patches}; K must be between 1 and N - 1. Use a visible_ratio in "
-                f"[{1 / num_patches:.4g}, {(num_patches - 1) / num_patches:.4g}]"
-            )
-        self.cfg = cfg
-        self.num_visible = visible
-        self.encoder = encoder
+        visible = cfg.num_visible(encoder.num_patches)
+        what = f"visible_ratio={cfg.visible_ratio} gives K = floor({cfg.visible_ratio} * {encoder.num_patches})"
+        super().__init__(encoder, cfg, visible, what)
         self.frozen = copy.deepcopy(encoder)
         self.frozen.requires_grad_(False)
         self.frozen.eval()
-        self._set_trainable(cfg.last_blocks())
-        self.decoder = SparkDecoder(encoder.embed_dim, num_patches, encoder.grid_size, cfg).to(encoder.device)
+        self.decoder = SparkDecoder(encoder.embed_dim, encoder.num_patches, encoder.grid_size, cfg).to(encoder.device)
         self.train()
-
-    def _set_trainable(self, last: int | None) -> None:
-        backbone = self.encoder.backbone
-        blocks = self.encoder.blocks
-        if last is not None and last > len(blocks):
-            raise ValueError(
-                f"trainable='last:{last}' but the encoder has only {len(blocks)} blocks; use 'last:<n>' with "
-                f"n <= {len(blocks)}, or 'all'"
-            )
-        if last is None:
-            self.encoder.requires_grad_(True)
-        else:
-            self.encoder.requires_grad_(False)
-            for block in list(blocks)[len(blocks) - last :]:
-                block.requires_grad_(True)
-            container = self.encoder.family.blocks_path[0]
-            for name, child in backbone.named_children():
-                if name not in _BEFORE_BLOCKS and name != container:
-                    child.requires_grad_(True)
-        for name, param in backbone.named_parameters():
-            if name.startswith(_UNUSED):
-                param.requires_grad_(False)
 
     def train(self, mode: bool = True) -> SparkModel:
         """Set train/eval mode on f_theta and d_phi; f_theta0 stays in eval mode (it is a fixed target)."""
         super().train(mode)
         self.frozen.eval()
         return self
-
-    @property
-    def device(self) -> torch.device:
-        return self.encoder.device
-
-    # -- masks ---------------------------------------------------------------------------------
-    def sample_masks(self, batch: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Draw a random visible/masked split of the N target patches for each sample.
-
-        Args:
-            batch: B.
-            generator: optional torch generator for reproducible masks; the noise is drawn on its device.
-
-        Returns:
-            ``(visible_idx, masked_idx)``, int64 (B, K) and (B, M) on the model's device; per sample they partition
-            ``range(N)`` (the first K and the last M entries of a random permutation).
-        """
-        device = generator.device if generator is not None else self.device
-        noise = torch.rand(batch, self.encoder.num_patches, generator=generator, device=device)
-        order = noise.argsort(dim=1).to(self.device)
-        return order[:, : self.num_visible], order[:, self.num_visible :]
 
     # -- the objective ---------------------------------------------------------------------------
     def forward(
@@ -303,16 +252,7 @@ class SparkModel(nn.Module):
         batch = x_t.shape[0]
         if x_tk.shape[0] != batch:
             raise ValueError(f"x_t and x_tk must hold the same number of frames, got {batch} and {x_tk.shape[0]}")
-        if masks is None:
-            visible_idx, masked_idx = self.sample_masks(batch, generator)
-        else:
-            visible_idx, masked_idx = (m.to(self.device, torch.int64) for m in masks)
-            expected = ((batch, self.num_visible), (batch, self.encoder.num_patches - self.num_visible))
-            if (tuple(visible_idx.shape), tuple(masked_idx.shape)) != expected:
-                raise ValueError(
-                    f"masks must be (visible (B, K), masked (B, M)) = {expected}, got "
-                    f"{tuple(visible_idx.shape)} and {tuple(masked_idx.shape)}"
-                )
+        visible_idx, masked_idx = self._check_masks(batch, masks, generator)
         with torch.no_grad():
             v_t = self.frozen(x_t, dtype=self.cfg.frozen_dtype).patches.float()
             v_tk = self.frozen(x_tk, dtype=self.cfg.frozen_dtype).patches.float()
@@ -329,25 +269,6 @@ class SparkModel(nn.Module):
         loss = loss_da + self.cfg.alpha * loss_r
         return SparkOutput(loss, loss_da, loss_r, visible_idx, masked_idx, pred, target, out_t.cls)
 
-    # -- bookkeeping -----------------------------------------------------------------------------
-    def trainable_parameters(self) -> list[nn.Parameter]:
-        """The parameters to optimise: f_theta's trainable ones, then all of d_phi's; none of f_theta0's."""
-        params = [p for p in self.encoder.parameters() if p.requires_grad]
-        return params + [p for p in self.decoder.parameters() if p.requires_grad]
-
-    def num_parameters(self) -> dict[str, int]:
-        """Parameter counts: ``encoder_total``, ``encoder_trainable``, ``frozen``, ``decoder``, and ``trainable``
-        (what :meth:`trainable_parameters` holds)."""
-        encoder_trainable = sum(p.numel() for p in self.encoder.parameters() if p.requires_grad)
-        decoder = sum(p.numel() for p in self.decoder.parameters())
-        return {
-            "encoder_total": sum(p.numel() for p in self.encoder.parameters()),
-            "encoder_trainable": encoder_trainable,
-            "frozen": sum(p.numel() for p in self.frozen.parameters()),
-            "decoder": decoder,
-            "trainable": encoder_trainable + decoder,
-        }
-
     def flops_per_sample(self) -> int:
         """Analytic forward FLOPs (2 x multiply-accumulates) of one training sample.
 
@@ -356,14 +277,21 @@ class SparkModel(nn.Module):
         the patch embedding N * 3 p^2 D (always over all N), and per block over T = P + 1 tokens (P for CLS-free
         SigLIP) of width D with MLP hidden F: 4TD^2 (q, k, v, output projections) + 2T^2 D (scores and
         attention-times-values) + 2TDF (MLP; 3TDF for SwiGLU); SigLIP's pooling head adds its one-query attention and
-        MLP. Norms, softmax, activations and the loss are left out. The backward pass costs about twice the forward
-        of the parts that need gradients (f_theta and d_phi), so a training step is roughly
-        ``flops_per_sample() + 2 * (flops - frozen part)`` per sample.
+        MLP. Norms, softmax, activations and the loss are left out. A training step: :meth:`train_flops_per_sample`.
         """
-        patches = self.encoder.num_patches
-        frozen = 2 * _encoder_macs(self.frozen, patches)
-        adapted = _encoder_macs(self.encoder, patches) + _encoder_macs(self.encoder, self.num_visible)
-        return 2 * (frozen + adapted) + self.decoder.flops(self.num_visible)
+        return self._frozen_flops() + self._learned_flops()
+
+    def train_flops_per_sample(self) -> int:
+        """FLOPs of one sample's training step: f_theta0 forward only, f_theta and d_phi forward and backward
+        (backward ~ 2 x forward)."""
+        return self._frozen_flops() + 3 * self._learned_flops()
+
+    def _frozen_flops(self) -> int:
+        return 2 * 2 * _encoder_macs(self.frozen, self.encoder.num_patches)
+
+    def _learned_flops(self) -> int:
+        adapted = _encoder_macs(self.encoder, self.encoder.num_patches) + _encoder_macs(self.encoder, self.num_visible)
+        return 2 * adapted + self.decoder.flops(self.num_visible)
 
 
 def _encoder_macs(encoder: SparkEncoder, kept: int) -> int:

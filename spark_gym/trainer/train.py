@@ -23,10 +23,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from spark_gym.errors import require
+
 from . import checkpoint as ckpt
 from .config import SparkConfig
-from .data import ClipSource, FrameArrays, PairDataset, VideoFolder
-from .model import SparkModel
+from .data import PairDataset
+from .objective import PostTrainingObjective, build_model
+from .sources import build_source
 
 
 @dataclass
@@ -69,51 +72,6 @@ def init_distributed(device: str) -> Dist:
 
 
 # -- data --------------------------------------------------------------------------------------
-class ConcatClips:
-    """Several clip sources seen as one (indices run through them in order)."""
-
-    def __init__(self, sources: list[ClipSource]) -> None:
-        self.sources = sources
-        self.offsets = np.cumsum([0] + [len(s) for s in sources])
-
-    def _locate(self, index: int) -> tuple[ClipSource, int]:
-        which = int(np.searchsorted(self.offsets, index, side="right") - 1)
-        return self.sources[which], index - int(self.offsets[which])
-
-    def __len__(self) -> int:
-        return int(self.offsets[-1])
-
-    def num_frames(self, index: int) -> int:
-        source, local = self._locate(index)
-        return source.num_frames(local)
-
-    def fps(self, index: int) -> float:
-        source, local = self._locate(index)
-        return source.fps(local)
-
-    def read(self, index: int, frames: Any) -> np.ndarray:
-        source, local = self._locate(index)
-        return source.read(local, frames)
-
-    def describe(self, index: int) -> str:
-        source, local = self._locate(index)
-        return source.describe(local)
-
-
-def build_source(paths: list[str], fps: float) -> ClipSource:
-    """Video folders / list files -> ``VideoFolder``; ``.npz`` files or folders of them -> ``FrameArrays``."""
-    sources: list[ClipSource] = []
-    for entry in paths:
-        path = Path(entry)
-        if not path.exists():
-            raise ValueError(f"data path {entry!r} does not exist; pass a video folder, a list file or .npz arrays")
-        if path.suffix == ".npz" or (path.is_dir() and any(path.glob("*.npz"))):
-            sources.append(FrameArrays(path, fps=fps))
-        else:
-            sources.append(VideoFolder(path))
-    return sources[0] if len(sources) == 1 else ConcatClips(sources)
-
-
 class _EpochIndexed(torch.utils.data.Dataset):
     """Index ``epoch * n + i`` -> item ``i`` of epoch ``epoch``; works inside DataLoader workers."""
 
@@ -172,7 +130,7 @@ def _batches(dataset: PairDataset, plan: StepPlan, start: int, stop: int, cfg: S
 
 
 # -- optimisation -------------------------------------------------------------------------------
-def build_optimizer(model: SparkModel, cfg: SparkConfig) -> torch.optim.Optimizer:
+def build_optimizer(model: PostTrainingObjective, cfg: SparkConfig) -> torch.optim.Optimizer:
     """AdamW over the trainable parameters; no weight decay on biases, norms, tokens, position embeddings."""
     decay, no_decay = [], []
     for param in model.trainable_parameters():
@@ -194,7 +152,9 @@ def build_scheduler(optimizer: torch.optim.Optimizer, cfg: SparkConfig) -> torch
     return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
 
 
-def _global_masks(model: SparkModel, cfg: SparkConfig, step: int, rows: np.ndarray) -> tuple[torch.Tensor, ...]:
+def _global_masks(
+    model: PostTrainingObjective, cfg: SparkConfig, step: int, rows: np.ndarray
+) -> tuple[torch.Tensor, ...]:
     """The visible/masked patch indices of this process's pairs, drawn for the whole global batch."""
     generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
     visible, masked = model.sample_masks(cfg.batch_size, generator)
@@ -214,7 +174,7 @@ def _set_rng_state(state: dict[str, Any]) -> None:
 
 # -- the loop -----------------------------------------------------------------------------------
 def train(cfg: SparkConfig) -> TrainResult:
-    """Post-train ``cfg.encoder`` with SPARK; return where the adapted encoder was saved.
+    """Post-train ``cfg.encoder`` with ``cfg.objective`` (SPARK by default); return where the adapted encoder was saved.
 
     Resumes from the newest checkpoint in ``cfg.out_dir`` when ``cfg.resume`` is set. Stops with
     ``FloatingPointError`` if the loss becomes NaN or infinite, keeping the last good checkpoint.
@@ -227,7 +187,8 @@ def train(cfg: SparkConfig) -> TrainResult:
     out = Path(cfg.out_dir)
     folder = out / "checkpoints"
     torch.manual_seed(cfg.seed)
-    model = SparkModel(load_encoder(cfg.encoder, device=device), cfg.loss).to(device)
+    model = build_model(load_encoder(cfg.encoder, device=device), cfg.objective, cfg.loss).to(device)
+    model.set_checkpointing(cfg.activation_checkpointing)
     optimizer = build_optimizer(model, cfg)
     scheduler = build_scheduler(optimizer, cfg)
     dataset, plan = build_data(cfg, dist)
@@ -251,17 +212,19 @@ def train(cfg: SparkConfig) -> TrainResult:
     wrapped: nn.Module = model
     if dist.world > 1:
         wrapped = nn.parallel.DistributedDataParallel(model, device_ids=[dist.local_rank] if "cuda" in device else None)
+    if cfg.compile is not None:
+        wrapped = torch.compile(wrapped, backend=cfg.compile)
     writer = _tensorboard(out, cfg, dist)
+    run = _wandb(out, cfg, dist)
     bar = _progress(cfg, dist, start)
     pairs_per_micro = cfg.batch_size // (dist.world * cfg.accum_steps)
     last_checkpoint: Path | None = existing[-1] if existing else None
     batches = _batches(dataset, plan, start, cfg.steps, cfg) if start < cfg.steps else iter(())
     model.train()
-    model.frozen.eval()
     tick = time.perf_counter()
     for step in range(start, cfg.steps):
         optimizer.zero_grad(set_to_none=True)
-        totals = {"loss": 0.0, "loss_da": 0.0, "loss_r": 0.0}
+        totals: dict[str, float] = {}
         for micro in range(cfg.accum_steps):
             batch = next(batches)
             frames = batch["frames"].to(device, non_blocking=True).flatten(0, 1)  # (pairs, 2, 3, S, S)
@@ -270,8 +233,8 @@ def train(cfg: SparkConfig) -> TrainResult:
             with _autocast(cfg, device):
                 output = wrapped(frames[:, 0], frames[:, 1], masks=(visible.to(device), masked.to(device)))
             (output.loss / cfg.accum_steps).backward()
-            for key in totals:
-                totals[key] += float(getattr(output, key).detach()) / cfg.accum_steps
+            for key, value in {"loss": output.loss, **output.terms}.items():
+                totals[key] = totals.get(key, 0.0) + float(value.detach()) / cfg.accum_steps
         totals = _all_reduce_mean(totals, dist)
         if not all(math.isfinite(v) for v in totals.values()):
             raise FloatingPointError(
@@ -298,6 +261,8 @@ def train(cfg: SparkConfig) -> TrainResult:
                 for key, value in entry.items():
                     if key != "step":
                         writer.add_scalar(f"train/{key}", value, done)
+            if run is not None:
+                run.log({f"train/{key}": value for key, value in entry.items() if key != "step"}, step=done)
         if bar is not None:
             bar.update(1)
             bar.set_postfix(loss=f"{totals['loss']:.4f}", lr=f"{optimizer.param_groups[0]['lr']:.2e}")
@@ -307,13 +272,15 @@ def train(cfg: SparkConfig) -> TrainResult:
         bar.close()
     if writer is not None:
         writer.close()
+    if run is not None:
+        run.finish()
     encoder_dir = out / "encoder"
     if dist.main:
         (out / "history.json").write_text(json.dumps(history, indent=1))
         model.encoder.save_pretrained(
             encoder_dir,
             provenance={
-                "trainer": "spark",
+                "trainer": cfg.objective,
                 "steps": cfg.steps,
                 "batch_size": cfg.batch_size,
                 "data": list(cfg.data),
@@ -329,7 +296,13 @@ def train(cfg: SparkConfig) -> TrainResult:
 
 
 def _save(
-    model: SparkModel, optimizer: Any, scheduler: Any, cfg: SparkConfig, step: int, history: list, folder: Path
+    model: PostTrainingObjective,
+    optimizer: Any,
+    scheduler: Any,
+    cfg: SparkConfig,
+    step: int,
+    history: list,
+    folder: Path,
 ) -> Path:
     trainable = {k: v for k, v in model.state_dict().items() if not k.startswith("frozen.")}
     bad = [k for k, v in trainable.items() if v.is_floating_point() and not torch.isfinite(v).all()]
@@ -379,6 +352,13 @@ def _tensorboard(out: Path, cfg: SparkConfig, dist: Dist) -> Any:
     except ImportError:  # tensorboard is in the train extra
         return None
     return SummaryWriter(str(out / "tensorboard"))
+
+
+def _wandb(out: Path, cfg: SparkConfig, dist: Dist) -> Any:
+    if cfg.wandb_project is None or not dist.main:
+        return None
+    wandb: Any = require("wandb", "wandb")  # TensorBoard logging needs neither this nor an account
+    return wandb.init(project=cfg.wandb_project, dir=str(out), config=cfg.to_dict(), name=out.name, resume="allow")
 
 
 def _progress(cfg: SparkConfig, dist: Dist, start: int) -> Any:

@@ -89,3 +89,14 @@ def test_trainer_throughput(tmp_path):
         ("vit-micro-random", "bf16"),
     }
     assert all(r["pairs_per_s"] > 0 and r["step_s"] > 0 for r in rows)
+
+
+def test_gpu_trainer_script_runs_on_a_cpu(tmp_path):
+    out = tmp_path / "g.json"
+    run(
+        "gpu/trainer.py", "--device", "cpu", "--encoder", "vit-micro-random", "--precision", "fp32", "--batch", "4",
+        "--steps", "1", "--warmup", "1", "--peak-tflops", "1", "--out", str(out),
+    )  # fmt: skip
+    (row,) = json.loads(out.read_text())["results"]
+    assert row["encoder"] == "vit-micro-random" and row["pairs_per_s"] > 0
+    assert row["mfu"] == pytest.approx(row["train_flops_per_pair"] * row["pairs_per_s"] / 1e12, rel=1e-6)

@@ -383,3 +383,30 @@ def test_bad_sources(tmp_path: Path) -> None:
         PairDataset(ArrayClips([np.zeros((9, 8, 8, 3), np.uint8)]), {"repeats": 2})
     with pytest.raises(ValueError, match="seed must be a non-negative integer"):
         PairDataset(ArrayClips([np.zeros((9, 8, 8, 3), np.uint8)]), seed=-1)
+
+
+def test_train_reads_a_kinetics_folder(tmp_path: Path) -> None:
+    """Kinetics-400's layout (split/class/youtubeid_start_end.mp4), written with PyAV, through ``train``."""
+    from spark_gym.encoders import load_encoder
+    from spark_gym.trainer import SparkConfig, SparkLossConfig, train
+
+    root = tmp_path / "kinetics400" / "train"
+    for label, clip_id in [("abseiling", "0347ZoDXyP0_000095_000105"), ("zumba", "-3bPcrRRSsE_000010_000020")]:
+        (root / label).mkdir(parents=True)
+        write_video(root / label / f"{clip_id}.mp4", 110, 30)
+        write_video(root / label / f"{clip_id[::-1]}.mp4", 100, 30)
+    cfg = SparkConfig(
+        encoder="vit-micro-random",
+        data=[str(root)],
+        out_dir=str(tmp_path / "run"),
+        batch_size=8,
+        steps=2,
+        warmup_steps=1,
+        progress=False,
+        tensorboard=False,
+        sampling=PairSampling(image_size=32, repeats=2),
+        loss=SparkLossConfig(visible_ratio=0.25, decoder_width=64, decoder_depth=1, decoder_heads=4),
+    )
+    result = train(cfg)
+    assert len(result.history) == 1 and np.isfinite(result.history[0]["loss"])
+    assert load_encoder(result.encoder_dir).provenance["data"] == [str(root)]

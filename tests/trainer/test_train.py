@@ -212,7 +212,75 @@ def test_torchrun_two_processes_equal_one_process(tmp_path, clips):
     np.testing.assert_allclose(la, lb, rtol=1e-5)
 
 
+@pytest.mark.parametrize("objective", ["mae", "siammae"])
+def test_baseline_objectives_train_and_their_result_loads(tmp_path, clips, objective):
+    loss = SparkLossConfig(decoder_width=64, decoder_depth=2, decoder_heads=4, mask_ratio=0.75)
+    result = train(config(tmp_path, clips, objective=objective, loss=loss, steps=16, save_every=16))
+    losses = [h["loss"] for h in result.history]
+    assert {"step", "loss", "loss_rec", "lr", "grad_norm"} <= set(result.history[0])
+    assert "loss_da" not in result.history[0]
+    assert np.mean(losses[-3:]) < np.mean(losses[:3])
+    adapted = load_encoder(result.encoder_dir)
+    assert adapted.provenance["trainer"] == objective
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["objective"] == objective
+
+
+def test_activation_checkpointing_trains_identically(tmp_path, clips):
+    plain = train(config(tmp_path / "a", clips, steps=3, save_every=3))
+    recomputed = train(config(tmp_path / "b", clips, steps=3, save_every=3, activation_checkpointing=True))
+    np.testing.assert_allclose([h["loss"] for h in plain.history], [h["loss"] for h in recomputed.history], rtol=1e-5)
+
+
+def test_torch_compile_trains_like_eager(tmp_path, clips):
+    # aot_eager captures the same graphs as inductor (dynamo + AOT autograd) without minutes of C++ code generation.
+    eager = train(config(tmp_path / "a", clips, steps=2, save_every=2))
+    compiled = train(config(tmp_path / "b", clips, steps=2, save_every=2, compile="aot_eager"))
+    np.testing.assert_allclose([h["loss"] for h in eager.history], [h["loss"] for h in compiled.history], rtol=1e-4)
+
+
+def test_a_registered_source_feeds_the_trainer(tmp_path, clips):
+    from spark_gym.trainer import register_source
+    from spark_gym.trainer.data import ArrayClips
+
+    arrays = [np.load(path)["frames"] for path in sorted(clips.glob("*.npz"))]
+    calls = []
+
+    def rollouts(spec: str, fps: float) -> ArrayClips:
+        calls.append((spec, fps))
+        return ArrayClips(arrays[: int(spec)], fps=fps)
+
+    register_source("test-rollouts", rollouts)
+    result = train(config(tmp_path, clips, data=["test-rollouts:2"], batch_size=4, steps=2, save_every=2))
+    assert calls == [("2", 30.0)] and len(result.history) == 2
+    with pytest.raises(ValueError, match=r"names the source scheme 'nosuch', which is not registered"):
+        train(config(tmp_path, clips, data=["nosuch:thing"]))
+    register_source("test-broken", lambda spec, fps: [1, 2, 3])
+    with pytest.raises(TypeError, match=r"the 'test-broken' source factory returned list, not a ClipSource"):
+        train(config(tmp_path, clips, data=["test-broken:x"]))
+    with pytest.raises(ValueError, match=r"scheme='X' must be a lower-case name"):
+        register_source("X", rollouts)
+
+
+def test_wandb_logs_offline(tmp_path, clips, monkeypatch):
+    pytest.importorskip("wandb", reason="wandb is in the test extra")
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    train(config(tmp_path, clips, steps=2, save_every=2, wandb_project="spark-gym-test"))
+    runs = list((tmp_path / "run" / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1 and any(runs[0].rglob("*.wandb"))
+
+
+def test_wandb_missing_names_the_install(tmp_path, clips, monkeypatch):
+    from spark_gym.errors import DependencyNotInstalled
+
+    monkeypatch.setitem(sys.modules, "wandb", None)  # what Python does for a package that is not installed
+    with pytest.raises(DependencyNotInstalled, match=r"'wandb' is not installed.*pip install \"spark-gym\[wandb\]\""):
+        train(config(tmp_path, clips, steps=1, wandb_project="p"))
+
+
 def test_bad_input(tmp_path, clips):
+    with pytest.raises(ValueError, match=r"objective='simclr' is unknown; use one of 'spark', 'mae', 'siammae'"):
+        train(config(tmp_path, clips, objective="simclr"))
     with pytest.raises(ValueError, match=r"data is empty"):
         train(config(tmp_path, clips, data=[]))
     with pytest.raises(ValueError, match=r"data path '.*nowhere' does not exist"):
@@ -223,6 +291,8 @@ def test_bad_input(tmp_path, clips):
         config(tmp_path, clips, batch_size=4).validate(world_size=2)
     with pytest.raises(ValueError, match=r"holds 4 usable clips but one step needs 8"):
         train(config(tmp_path, clips, batch_size=32))
+    with pytest.raises(ValueError, match=r"compile='tensorrt-x' is not a torch.compile backend"):
+        train(config(tmp_path, clips, compile="tensorrt-x"))
     with pytest.raises(ValueError, match=r"precision='fp16' is unknown"):
         train(config(tmp_path, clips, precision="fp16"))
 
@@ -255,5 +325,5 @@ def test_cli_dry_run_prints_the_plan(tmp_path, clips):
     plan = json.loads(out.stdout)
     assert plan["clips"] == 4 and plan["steps"] == 6 and plan["batch_size"] == 8
     assert plan["parameters"]["frozen"] == plan["parameters"]["encoder_total"] > 0
-    assert plan["flops_per_pair_forward"] > 0
+    assert plan["flops_per_pair_forward"] > 0 and plan["objective"] == "spark"
     assert not (Path(cfg.out_dir) / "checkpoints").exists()  # nothing trained

@@ -1,0 +1,37 @@
+"""Expert demonstrations: experts, the on-disk format, collection and re-rendering.
+
+- ``collect_demos(env_id, episodes=25, out="demos")``: run the task's expert (``experts.make_expert``) in
+  worker processes and keep successful episodes in one HDF5 file per task (``spark-gym demos collect``).
+- ``load_demos(path)`` / ``DemoFile(path)``: read them back as typed :class:`Episode` records.
+- ``render_demos(path, camera=..., size=...)``: re-render any camera at any size from the stored simulator
+  states, bit-identical to the live frames (``spark-gym demos render``).
+- ``export_minari`` / ``import_minari``: Minari datasets with image observations, losslessly.
+
+Nothing here imports h5py, minari or a simulator until it is used (``pip install "spark-gym[demos]"``).
+"""
+
+from __future__ import annotations
+
+from .collect import collect_demos, expert_episode, replay_episode
+from .minari_io import export_minari, import_minari
+from .render import make_render_env, render_demos, render_episode
+from .storage import FORMAT_VERSION, DemoFile, DemoMeta, DemoWriter, Episode, load_demos, read_meta, write_demos
+
+__all__ = [
+    "FORMAT_VERSION",
+    "DemoFile",
+    "DemoMeta",
+    "DemoWriter",
+    "Episode",
+    "collect_demos",
+    "expert_episode",
+    "export_minari",
+    "import_minari",
+    "load_demos",
+    "make_render_env",
+    "read_meta",
+    "render_demos",
+    "render_episode",
+    "replay_episode",
+    "write_demos",
+]
