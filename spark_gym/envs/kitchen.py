@@ -29,9 +29,10 @@ One task per episode, R3M's five: ``knob1-on``, ``light-on``, ``sdoor-open``, ``
   have in robohive's kitchen model, which R3M rendered: from there they see the arm, the knobs, the microwave
   and the cabinets. Moving a camera changes no dynamics.
 - Episodes (``HORIZONS``, applied by registration's TimeLimit): R3M's 50-step episodes were run in mj_envs'
-  kitchen, not this env; with this env's 0.08 s velocity steps a scripted expert needed about light 30, sdoor 60,
-  knob1 85, micro 125 and ldoor 190 steps. Each horizon is at least twice that (rounded up to a multiple of
-  50) so a policy slower than the script, or starting from a perturbed arm, still has room to succeed.
+  kitchen, not this env; with this env's 0.08 s velocity steps the scripted expert (``KitchenExpert``, no noise)
+  needs on average light 35, sdoor 43, knob1 65, micro 103 and ldoor 149 steps. Each horizon is at least twice
+  that (rounded up to a multiple of 50) so a policy slower than the script, or starting from a perturbed arm,
+  still has room to succeed (with the demos' action noise 0.1, micro-open takes 147 on average, 187 at most).
 """
 
 from __future__ import annotations

@@ -29,7 +29,8 @@ EXPECTED_JOINTS = {
     "micro-open": (22, "microwave"),
 }
 # Steps a scripted expert needed (measured with this env's 0.08 s velocity steps).
-EXPERT_STEPS = {"light-on": 30, "sdoor-open": 60, "knob1-on": 85, "micro-open": 125, "ldoor-open": 190}
+# Mean steps to success of the shipped KitchenExpert without noise (20 seeds each).
+EXPERT_STEPS = {"light-on": 35, "sdoor-open": 43, "knob1-on": 65, "micro-open": 103, "ldoor-open": 149}
 
 # Run both in this process and in a fresh interpreter: a seed must fix pixels and trajectory in either.
 DIGEST_SCRIPT = """

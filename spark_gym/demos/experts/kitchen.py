@@ -1,0 +1,382 @@
+"""Scripted experts for R3M's five Franka Kitchen tasks (``SparkGym/Kitchen-<task>-v0``).
+
+Each task is a short list of :class:`Waypoint` s: an end-effector position (computed each step from the live
+simulator, relative to the task's site or to its door's hinge), an orientation, a finger opening, and when to
+move on (reached within a tolerance, a predicate on the task joint, or a timeout). One tracking core,
+:class:`~spark_gym.demos.experts.kitchen_ik.ArmTracker`, turns the current waypoint into the env's action.
+
+- ``light-on``: push the switch lever's tip from 8 cm right of it to 10 cm left, fingers closed.
+- ``sdoor-open``: from left of the slide door's handle, push right, the target 8 cm ahead of the handle.
+- ``knob1-on``: grasp the knob bar with the hand pitched 1 rad down, roll 2 rad about world +y.
+- ``micro-open``, ``ldoor-open``: grasp the handle, pull the door part way round its hinge, let go, go round
+  its free edge and drag it open from the inside. A handle slipping out of the fingers (MuJoCo's soft
+  contacts creep under load) is grasped again, or let go if the door is already open enough.
+
+With ``DEMO_NOISE`` = 0.1 (the Gaussian action noise for demonstrations) and the env's default reset noise,
+50 seeded episodes per task all succeed at the last step of the registered horizon; mean steps to first
+success: light 39, sdoor 45, knob1 73, ldoor 136, micro 147 (horizons 100, 150, 200, 400, 250).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...envs.base import PixelTaskEnv
+from .base import Expert
+from .kitchen_ik import FINGER_OPEN, MAX_LINEAR, ArmTracker, rotation_about
+
+DEMO_NOISE = 0.1  # action-noise std for demonstrations: every task still succeeds in 50/50 seeded episodes
+# The hand pointing forward (+y, towards the cabinets), fingers opening along world x: columns are the
+# end-effector site's axes in world coordinates (its z axis is the approach direction).
+FORWARD = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+# FORWARD pitched to point straight down (a quarter turn about x): in a door's frame, fingers down, opening
+# along the door.
+DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+CLOSED = 0.0
+SLIPPED = 0.035  # m: the handle has slid this far out from its grasp point, out of the finger pads
+FINGERTIP = 0.035  # m from the end-effector site along the approach to the middle of the fingertip pads
+PULL_SPEED = 0.2
+KNOB_PITCH = -1.0  # rad about world x: the hand points down into the knob
+KNOB_GRIP_DEPTH = 0.031  # m: the end-effector site stops this far short of the knob site along the approach
+# m: the end-effector site stops this far short of a door handle's axis, so the bar sits near the base of the
+# finger pads (they span -1 to +4.5 cm from the site along the approach): under load the soft contacts let it
+# creep towards the tips, and the deeper it starts the further the door opens before it slips out.
+HANDLE_GRIP_DEPTH = 0.003
+KNOB_ROLL = 2.0  # rad about world +y (the knob opens to 1.57)
+
+
+class Scene:
+    """What a waypoint may read: live site positions, the task joint, door geometry (world frame, m, rad)."""
+
+    def __init__(self, env: PixelTaskEnv) -> None:
+        import mujoco
+
+        self.model, self.data = env.kitchen.robot_env.model, env.kitchen.robot_env.data
+        self.qpos_index = env.qpos_index
+        self.joint_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, env.joint_name)
+        self._start: dict[str, np.ndarray] = {}
+
+    def reset(self) -> None:
+        """Forget where the sites started; they are recorded again when first read this episode."""
+        self._start = {}
+
+    def site(self, name: str, live: bool = True) -> np.ndarray:
+        """A site's world position, m: now (``live``) or where it was first read this episode (before the hand
+        moves the kitchen's objects, which always start in the same place)."""
+        if live:
+            return self.data.site(name).xpos.copy()
+        if name not in self._start:
+            self._start[name] = self.data.site(name).xpos.copy()
+        return self._start[name].copy()
+
+    def hand(self) -> np.ndarray:
+        """The end-effector site's world position, m."""
+        return self.data.site("end_effector").xpos.copy()
+
+    @property
+    def angle(self) -> float:
+        """The task joint's position (rad, or m for the slide door)."""
+        return float(self.data.qpos[self.qpos_index])
+
+    def door_frame(self, angle: float | None = None) -> np.ndarray:
+        """The task door's frame, a world rotation (3, 3), with the door at ``angle`` rad (default: now)."""
+        turn = 0.0 if angle is None else angle - self.angle
+        body = self.model.jnt_bodyid[self.joint_id]
+        return rotation_about(self.data.xaxis[self.joint_id], turn) @ self.data.xmat[body].reshape(3, 3)
+
+    def door_point(self, local: np.ndarray, angle: float | None = None) -> np.ndarray:
+        """A point fixed to the task door, world frame, m: ``local`` (3,) in the door's frame (x from the hinge
+        along the door, -y out of its front face, z up), with the door at ``angle`` rad (default: now)."""
+        body = self.model.jnt_bodyid[self.joint_id]
+        point = self.data.xpos[body] + self.data.xmat[body].reshape(3, 3) @ np.asarray(local)
+        hinge = self.data.xanchor[self.joint_id]
+        turn = 0.0 if angle is None else angle - self.angle
+        return hinge + rotation_about(self.data.xaxis[self.joint_id], turn) @ (point - hinge)
+
+
+Target = Callable[[Scene], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """One leg of a task script.
+
+    Attributes:
+        target: the end-effector position (3,), m, world frame, recomputed from the scene each step.
+        rotation: the end-effector orientation (3, 3), or a function of the scene giving it, or ``None`` to
+            leave it free.
+        finger: each finger's target opening, m (0 closed, 0.04 open).
+        tolerance: the leg ends when the end effector is this close to ``target``, m.
+        until: if set, the leg ends when this holds instead (``tolerance`` is then ignored).
+        timeout: the leg ends after this many steps regardless (a fallback against stalls).
+        speed: the end effector's speed cap on this leg, m/s.
+        frozen: evaluate ``target`` and ``rotation`` once, when the leg starts (a door-relative point that must
+            not move when the hand bumps the door).
+        retry: if set, when this holds the script starts again from its first leg (a grip that slipped).
+    """
+
+    target: Target
+    rotation: np.ndarray | Callable[[Scene], np.ndarray] | None = field(default_factory=FORWARD.copy)
+    finger: float = FINGER_OPEN
+    tolerance: float = 0.02
+    until: Callable[[Scene], bool] | None = None
+    timeout: int = 40
+    speed: float = MAX_LINEAR
+    frozen: bool = False
+    retry: Callable[[Scene], bool] | None = None
+
+
+def at(site: str, dx: float = 0.0, dy: float = 0.0, dz: float = 0.0, live: bool = False) -> Target:
+    """A target ``(dx, dy, dz)`` m from a site (world axes: +x right, +y into the kitchen, +z up), where the site
+    started (default) or where it is now (``live``: the target moves with the handle)."""
+    offset = np.array([dx, dy, dz])
+    return lambda scene: scene.site(site, live) + offset
+
+
+def _light() -> tuple[list[Waypoint], int]:
+    # The switch lever turns about a vertical axis; pushing its tip from the right to the left turns it on.
+    return [
+        Waypoint(at("light_site", 0.08, -0.14), finger=CLOSED, tolerance=0.01),
+        Waypoint(at("light_site", 0.08, -0.04), finger=CLOSED, tolerance=0.01),
+        Waypoint(at("light_site", -0.10, -0.04), finger=CLOSED, speed=0.3, timeout=30),
+    ], 0
+
+
+def _slide_door() -> tuple[list[Waypoint], int]:
+    # Put the hand left of the vertical handle and push right, the target always 8 cm ahead of the handle.
+    return [
+        Waypoint(at("slide_site", -0.07, -0.12), tolerance=0.03),
+        Waypoint(at("slide_site", -0.07, 0.0)),
+        Waypoint(at("slide_site", 0.08, 0.0, live=True), until=lambda s: s.angle > 0.38, timeout=60, speed=0.3),
+    ], 0
+
+
+def _knob() -> tuple[list[Waypoint], int]:
+    # Grasp the vertical knob bar between the fingers (they open along x), the hand pitched down so the wrist
+    # (joint 6) stays clear of its limits through the turn, then roll the hand about the knob's axis (world +y);
+    # over-rotate, since the grip slips a little.
+    pitched = rotation_about(np.array([1.0, 0.0, 0.0]), KNOB_PITCH) @ FORWARD
+    approach = pitched[:, 2]
+    grip = at("knob1_site", *(-KNOB_GRIP_DEPTH * approach))
+    turned = rotation_about(np.array([0.0, 1.0, 0.0]), KNOB_ROLL) @ pitched
+    return [
+        Waypoint(at("knob1_site", *(-0.12 * approach)), rotation=pitched, tolerance=0.01),
+        Waypoint(grip, rotation=pitched, tolerance=0.008),
+        Waypoint(grip, rotation=pitched, finger=CLOSED, until=lambda s: False, timeout=5),
+        Waypoint(grip, rotation=turned, finger=CLOSED, until=lambda s: s.angle < -1.45, timeout=50),
+    ], 0
+
+
+@dataclass(frozen=True)
+class Door:
+    """A hinged door's script, in the door body's frame (m, rad; see :meth:`Scene.door_point`)."""
+
+    handle: tuple[float, float, float]  # where to grasp, on the vertical handle bar's axis
+    edge: float  # x of the free edge
+    pull_to: float  # pull by the handle until the door is this far open, then let go
+    open_enough: float  # if the handle slips, the door is open enough to get round its edge from here
+    sweep_to: float  # push from inside until the door is this far open
+    grip: np.ndarray  # the hand's orientation grasping the handle, in the closed door's frame
+    grip_turns: bool  # while pulling, the grip turns with the door (else it keeps its world orientation)
+    sweep: np.ndarray  # the hand's orientation passing the free edge and sweeping, in the closed door's frame
+    sweep_turns: bool  # the sweeping hand turns with the door
+    # Fingertip waypoints (dx from the free edge, y) at height ``sweep_z``: round the edge to the door's inner
+    # side, ending inside the edge (dx < 0), and the inner-side point that the sweep drags round ahead of the door.
+    around: tuple[tuple[float, float], ...]
+    drag: tuple[float, float]
+    sweep_z: float
+    pull_lead: float = -0.15  # rad: the pulling target runs this far ahead of the door
+    depth: float = HANDLE_GRIP_DEPTH  # the end-effector site stops this far short of the handle's axis
+    grip_tolerance: float = 0.008  # m: close the fingers once this near the grasp point
+
+
+YAWED = rotation_about(np.array([0.0, 0.0, 1.0]), 0.6) @ FORWARD  # pointing forward-left
+DOORS = {
+    "micro-open": Door(
+        handle=(0.475, -0.108, 0.0),
+        edge=0.518,
+        pull_to=-0.35,
+        open_enough=-0.25,
+        sweep_to=-1.4,
+        grip=FORWARD,
+        grip_turns=True,
+        sweep=DOWN,
+        sweep_turns=True,
+        around=((0.06, -0.08), (0.06, 0.06), (-0.03, 0.05)),
+        drag=(-0.05, 0.04),
+        # Fingertips 3.5 cm below the door's top (at 0.185): the palm passes above it.
+        sweep_z=0.15,
+    ),
+    "ldoor-open": Door(
+        handle=(0.302, -0.128, -0.08),
+        edge=0.377,
+        pull_to=-0.45,
+        open_enough=-0.35,
+        sweep_to=-1.4,
+        # Pitched up and yawed left: the handle is at the edge of the arm's reach.
+        grip=rotation_about(np.array([0.0, 0.0, 1.0]), 0.6) @ rotation_about(np.array([1.0, 0.0, 0.0]), 0.3) @ FORWARD,
+        grip_turns=False,
+        # Fingers forward-left, the hand's wide axis vertical, so it slips between the door's edge and the right
+        # door.
+        sweep=YAWED @ rotation_about(np.array([0.0, 0.0, 1.0]), np.pi / 2),
+        sweep_turns=False,
+        around=((0.07, -0.10), (0.07, 0.05), (-0.03, 0.05)),
+        drag=(-0.05, 0.03),
+        sweep_z=-0.15,
+        depth=0.03,
+        grip_tolerance=0.015,
+    ),
+}
+
+
+def _door(door: Door) -> tuple[list[Waypoint], int]:
+    # Grasp the handle, pull it round the hinge part way (the arm cannot follow the handle all the way), let go,
+    # go round the free edge (not through the door, which would shut it) and sweep it open from inside.
+    handle = np.array(door.handle)
+
+    def turning(local: np.ndarray, turns: bool, lead: float = 0.0) -> Callable[[Scene], np.ndarray]:
+        if turns:
+            return lambda scene: scene.door_frame(scene.angle + lead) @ local
+        return lambda scene: scene.door_frame(0.0) @ local
+
+    def grip(back: float = 0.0, lead: float = 0.0, toward_robot: float = 0.0) -> Target:
+        # On the grip's approach line through the handle, ``back`` m further out than the grasp (and
+        # ``toward_robot`` m further in -y).
+        rotation = turning(door.grip, door.grip_turns, lead)
+        offset = np.array([0.0, -toward_robot, 0.0])
+        return lambda s: s.door_point(handle, s.angle + lead) - (door.depth + back) * rotation(s)[:, 2] + offset
+
+    def slipped(scene: Scene) -> bool:
+        return float(np.linalg.norm(scene.door_point(handle) - scene.hand())) > door.depth + SLIPPED
+
+    sweep_rotation = turning(door.sweep, door.sweep_turns)
+
+    def tip(point: tuple[float, float], lead: float = 0.0) -> Target:
+        local = np.array([door.edge + point[0], point[1], door.sweep_z])
+        return lambda s: s.door_point(local, s.angle + lead) - FINGERTIP * sweep_rotation(s)[:, 2]
+
+    return [
+        # In front of the handle first, so the hand does not sweep across the neighbouring handles.
+        Waypoint(grip(0.10, toward_robot=0.12), rotation=turning(door.grip, door.grip_turns), tolerance=0.03),
+        Waypoint(grip(0.10), rotation=turning(door.grip, door.grip_turns), tolerance=0.01),
+        Waypoint(grip(), rotation=turning(door.grip, door.grip_turns), tolerance=door.grip_tolerance),
+        Waypoint(grip(), rotation=turning(door.grip, door.grip_turns), finger=CLOSED, until=lambda s: False, timeout=5),
+        # Pull; if the handle slips out of the fingers, let go where it is if the door is open enough to get
+        # round its edge, else grasp again.
+        Waypoint(
+            grip(lead=door.pull_lead),
+            rotation=turning(door.grip, door.grip_turns, door.pull_lead),
+            finger=CLOSED,
+            until=lambda s: s.angle < door.pull_to or (slipped(s) and s.angle < door.open_enough),
+            timeout=120,
+            speed=PULL_SPEED,
+            retry=lambda s: slipped(s) and s.angle >= door.open_enough,
+        ),
+        Waypoint(grip(), rotation=turning(door.grip, door.grip_turns), until=lambda s: False, timeout=4),
+        Waypoint(grip(0.12), rotation=turning(door.grip, door.grip_turns), tolerance=0.02, frozen=True),
+        # Round the free edge, clear of it, then drag the door open from inside, the target leading it.
+        *(Waypoint(tip(point), rotation=sweep_rotation, finger=CLOSED, frozen=True) for point in door.around),
+        Waypoint(
+            tip(door.drag, lead=-0.3),
+            rotation=sweep_rotation,
+            finger=CLOSED,
+            until=lambda s: s.angle < door.sweep_to,
+            timeout=80,
+            speed=0.3,
+        ),
+    ], 6
+
+
+SCRIPTS: dict[str, Callable[[], tuple[list[Waypoint], int]]] = {
+    "knob1-on": _knob,
+    "micro-open": lambda: _door(DOORS["micro-open"]),
+    "ldoor-open": lambda: _door(DOORS["ldoor-open"]),
+    "light-on": _light,
+    "sdoor-open": _slide_door,
+}
+
+
+class KitchenExpert(Expert):
+    """A waypoint script per Kitchen task, tracked in task space from the simulator state (never pixels).
+
+    Args:
+        env: the unwrapped ``SparkGym/Kitchen-<task>-v0`` env (a ``KitchenPixelEnv``).
+        noise: action-noise std (see :class:`~spark_gym.demos.experts.base.Expert`); ``DEMO_NOISE`` (0.1) is
+            the level demonstrations use and the one the success rates above were measured at.
+        seed: seed of the noise generator.
+
+    Raises:
+        TypeError: ``env`` is not an unwrapped Kitchen env.
+        ValueError: ``noise`` is negative or not finite.
+
+    Example:
+        >>> env = gym.make("SparkGym/Kitchen-light-on-v0", image_size=64)
+        >>> expert = KitchenExpert(env.unwrapped, noise=DEMO_NOISE, seed=0)
+        >>> obs, info = env.reset(seed=0)
+        >>> expert.reset()
+        >>> obs, reward, terminated, truncated, info = env.step(expert.act())
+    """
+
+    def __init__(self, env: PixelTaskEnv, *, noise: float = 0.0, seed: int | None = None) -> None:
+        super().__init__(env, noise=noise, seed=seed)
+        from ...envs.kitchen import KitchenPixelEnv
+
+        if not isinstance(env, KitchenPixelEnv):
+            raise TypeError(
+                f"KitchenExpert: env is a {type(env).__name__}; pass an unwrapped Kitchen env, "
+                "gym.make('SparkGym/Kitchen-<task>-v0').unwrapped"
+            )
+        if env.task not in SCRIPTS:
+            raise ValueError(f"KitchenExpert: no script for task {env.task!r}; scripted: {', '.join(SCRIPTS)}")
+        self.scene = Scene(env)
+        # The posture the arm's redundancy returns to: FrankaKitchen-v1's start, before the env's reset noise.
+        self.tracker = ArmTracker(env.kitchen.robot_env, rest=env._init_qpos[:7])
+        self.waypoints, self.retry_from = SCRIPTS[env.task]()
+        self.reset()
+
+    def reset(self) -> None:
+        """Start the task's script from its first leg; call right after ``env.reset``."""
+        self.scene.reset()
+        self._start_leg(0)
+
+    def _start_leg(self, index: int) -> None:
+        self.index = index
+        self.steps_on_leg = 0
+        leg = self.waypoints[index]
+        self._frozen: tuple[np.ndarray, np.ndarray | None] | None = None
+        if leg.frozen:
+            self._frozen = (leg.target(self.scene), self._rotation(leg))
+
+    def _rotation(self, leg: Waypoint) -> np.ndarray | None:
+        if self._frozen is not None:
+            return self._frozen[1]
+        return leg.rotation(self.scene) if callable(leg.rotation) else leg.rotation
+
+    def _target(self, leg: Waypoint) -> np.ndarray:
+        return self._frozen[0] if self._frozen is not None else leg.target(self.scene)
+
+    def _leg_done(self, leg: Waypoint) -> bool:
+        if self.steps_on_leg >= leg.timeout:
+            return True
+        if leg.until is not None:
+            return bool(leg.until(self.scene))
+        position, _ = self.tracker.pose()
+        return float(np.linalg.norm(self._target(leg) - position)) < leg.tolerance
+
+    def expert_action(self) -> np.ndarray:
+        leg = self.waypoints[self.index]
+        if leg.retry is not None and leg.retry(self.scene):
+            self._start_leg(0)
+            leg = self.waypoints[0]
+        elif self._leg_done(leg):
+            if self.index < len(self.waypoints) - 1:
+                self._start_leg(self.index + 1)
+            else:
+                # Done: hold the last leg while the task holds, or start again from the retry leg.
+                self._start_leg(self.index if self.env.is_success() else self.retry_from)
+            leg = self.waypoints[self.index]
+        self.steps_on_leg += 1
+        return self.tracker.action(self._target(leg), self._rotation(leg), leg.finger, leg.speed)
