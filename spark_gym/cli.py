@@ -1,5 +1,4 @@
-"""The ``spark-gym`` command. Subcommands: ``encoders``, ``envs``, ``quickstart``, ``train`` (more arrive
-with demos, BC and benchmarks)."""
+"""The ``spark-gym`` command. Subcommands: ``encoders``, ``envs``, ``quickstart``, ``train``, ``demos``, ``bc``."""
 
 from __future__ import annotations
 
@@ -77,12 +76,23 @@ def main(argv: list[str] | None = None) -> None:
 
         train_main(args[1:])
         return
+    if args[:1] == ["demos"]:  # its own subcommands (collect, render, info, Minari export/import)
+        from .demos.cli import main as demos_main
+
+        demos_main(args[1:])
+        return
+    if args[:1] == ["bc"]:  # behaviour cloning on one demo file
+        from .bc.cli import main as bc_main
+
+        bc_main(args[1:])
+        return
     command = tyro.extras.subcommand_cli_from_dict(
         {"encoders": EncodersCommand, "envs": EnvsCommand, "quickstart": QuickstartConfig},
         args=args,
         prog="spark-gym",
         description="Vision foundation models as compact features for robot control. "
-        "Also: spark-gym train --help (SPARK post-training).",
+        "Also: spark-gym train --help (SPARK post-training), spark-gym demos --help (expert demos), "
+        "spark-gym bc --help (behaviour cloning).",
     )
     if isinstance(command, EncodersCommand):
         list_presets(command)

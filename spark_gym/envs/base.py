@@ -17,6 +17,12 @@ from gymnasium import spaces
 
 from .rendering import RENDER_QUALITIES, Camera
 
+# Model parameters that tasks change per episode (and that frames or dynamics depend on); see get_model_state.
+MODEL_STATE_FIELDS = (
+    "body_pos", "body_quat", "geom_pos", "geom_quat", "geom_size", "geom_rgba", "site_pos", "site_quat",
+    "site_size", "site_rgba", "cam_pos", "cam_quat", "light_pos", "light_dir", "mat_rgba", "dof_damping", "eq_data",
+)  # fmt: skip
+
 
 def unknown_name(kind: str, name: str, valid: list[str] | tuple[str, ...], argument: str) -> ValueError:
     close = difflib.get_close_matches(name, valid, n=3, cutoff=0.5)
@@ -30,6 +36,11 @@ class PixelTaskEnv(gym.Env, abc.ABC):
     Subclasses set ``suite``, implement the ``_sim_*`` hooks and call ``_setup`` once the simulator
     exists. Observations: ``{"pixels": uint8 (S, S, 3), "proprio": float32 (k,)}`` (no ``proprio``
     when ``proprio_dim`` is 0). ``render()`` returns the latest frame.
+
+    Every frame is a function of the simulator state alone (positions are recomputed before rendering), so
+    a stored ``get_sim_state()`` / ``get_model_state()`` pair re-renders to the live frame, bit for bit, from
+    any camera (``make_camera``) and at any size. Setting ``render_pixels = False`` skips rendering
+    (observations then carry an all-zero frame): demo collection stores states and renders later.
 
     Args:
         image_size: frame side, pixels (> 0).
@@ -65,6 +76,9 @@ class PixelTaskEnv(gym.Env, abc.ABC):
         self._requested_camera = camera
         self._frame: np.ndarray | None = None
         self._camera: Camera | None = None
+        # False: observations carry an all-zero frame and nothing is rendered (state-only demo collection,
+        # whose pixels are re-rendered later from the stored simulator states).
+        self.render_pixels = True
 
     # -- hooks for the suites ------------------------------------------------------------------
     @abc.abstractmethod
@@ -105,13 +119,12 @@ class PixelTaskEnv(gym.Env, abc.ABC):
             views: how a camera name renders when not by that name: a model camera id (for cameras
                 without a name), or a free-camera placement (see ``Camera``).
         """
+        self.valid_cameras: tuple[str, ...] = tuple(cameras)
+        self._flipped_cameras = tuple(flipped)
+        self._camera_views = dict(views or {})
         camera = default_camera if self._requested_camera is None else self._requested_camera
-        if camera not in cameras:
-            raise unknown_name(f"{self.suite} camera", str(camera), cameras, "camera")
+        self._camera = self.make_camera(camera, self.image_size)
         self.camera_name = camera
-        model, _ = self._sim_model_data()
-        view = (views or {}).get(camera, camera)
-        self._camera = Camera(model, view, self.image_size, self.render_quality, flip=camera in flipped)
         pixels = spaces.Box(0, 255, (self.image_size, self.image_size, 3), np.uint8)
         parts: dict[str, spaces.Space] = {"pixels": pixels}
         if proprio_dim:
@@ -119,11 +132,136 @@ class PixelTaskEnv(gym.Env, abc.ABC):
         self.observation_space = spaces.Dict(parts)
         self.action_space = action_space
 
+    def make_camera(self, camera: str | None = None, size: int | None = None) -> Camera:
+        """A new renderer of this env's simulator from any of its cameras, at any size.
+
+        It renders exactly as the env's own observations do (the suite's views, flips and this env's
+        ``render_quality``), so ``make_camera(env.camera_name, env.image_size)`` reproduces the live frames
+        bit for bit. Close it when done (``camera.close()``).
+
+        Args:
+            camera: one of ``valid_cameras``; ``None`` is this env's camera.
+            size: frame side, pixels (> 0); ``None`` is this env's ``image_size``.
+
+        Returns:
+            A :class:`~spark_gym.envs.rendering.Camera`; ``camera.render(data)`` gives uint8 (size, size, 3).
+
+        Raises:
+            ValueError: the camera is not one of this env's, or the size is not a positive int.
+        """
+        camera = self.camera_name if camera is None else camera
+        size = self.image_size if size is None else size
+        if not isinstance(camera, str) or camera not in self.valid_cameras:
+            raise unknown_name(f"{self.suite} camera", str(camera), list(self.valid_cameras), "camera")
+        if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size <= 0:
+            raise ValueError(f"{type(self).__name__}: size={size!r} must be a positive int (pixels, e.g. 224)")
+        model, _ = self._sim_model_data()
+        view = self._camera_views.get(camera, camera)
+        return Camera(model, view, int(size), self.render_quality, flip=camera in self._flipped_cameras)
+
+    # -- simulator state (demos: store, restore, re-render) -------------------------------------
+    def _refresh_derived(self) -> None:
+        # Suites step with mj_step, which leaves positions-derived quantities (body poses, cameras) one substep
+        # behind qpos, and some change the model after their last mj_forward (Meta-World moves goals at reset).
+        # Recomputing them makes a frame a function of the state alone, so stored states re-render to the very
+        # same pixels. mj_forward also overwrites qacc_warmstart; restoring it keeps the dynamics bit-identical.
+        import mujoco
+
+        model, data = self._sim_model_data()
+        warmstart = data.qacc_warmstart.copy()
+        mujoco.mj_forward(model, data)
+        data.qacc_warmstart[:] = warmstart
+
+    def get_sim_state(self) -> np.ndarray:
+        """The simulator's full integration state now: float64 (``sim_state_size``,).
+
+        MuJoCo's ``mjSTATE_INTEGRATION`` (time, qpos, qvel, act, warm start, controls, applied forces,
+        equality flags, mocap poses, userdata): everything ``mj_step`` reads. With ``get_model_state`` it
+        restores the frame and the physics of this instant; it does not hold the suite's Python-side task
+        state (goals kept by the env object, step counters), which ``reset(seed=...)`` reproduces.
+        """
+        import mujoco
+
+        model, data = self._sim_model_data()
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        state = np.empty(mujoco.mj_stateSize(model, spec), np.float64)
+        mujoco.mj_getState(model, data, state, spec)
+        return state
+
+    @property
+    def sim_state_size(self) -> int:
+        """Length of ``get_sim_state()``."""
+        import mujoco
+
+        return int(mujoco.mj_stateSize(self._sim_model_data()[0], mujoco.mjtState.mjSTATE_INTEGRATION))
+
+    def set_sim_state(self, state: np.ndarray) -> None:
+        """Restore a ``get_sim_state()`` and recompute what depends on it (poses, cameras, contacts).
+
+        Args:
+            state: float64 (``sim_state_size``,), from ``get_sim_state`` of the same env id.
+
+        Raises:
+            ValueError: ``state`` has the wrong shape (a state of another task or MuJoCo version).
+        """
+        import mujoco
+
+        model, data = self._sim_model_data()
+        state = np.asarray(state, dtype=np.float64)
+        if state.shape != (self.sim_state_size,):
+            raise ValueError(
+                f"{type(self).__name__}: state has shape {state.shape}, expected ({self.sim_state_size},): "
+                "it comes from another task or another MuJoCo version"
+            )
+        mujoco.mj_setState(model, data, np.ascontiguousarray(state), mujoco.mjtState.mjSTATE_INTEGRATION)
+        self._refresh_derived()
+
+    def get_model_state(self) -> np.ndarray:
+        """The model parameters tasks change per episode, float64 (``model_state_size``,).
+
+        The fields of ``MODEL_STATE_FIELDS`` flattened in that order (Meta-World moves goal bodies and
+        sites at reset; dm_control tasks move targets, recolour sites, change damping).
+        """
+        model, _ = self._sim_model_data()
+        return np.concatenate([np.asarray(getattr(model, f), np.float64).ravel() for f in MODEL_STATE_FIELDS])
+
+    @property
+    def model_state_size(self) -> int:
+        """Length of ``get_model_state()``."""
+        model, _ = self._sim_model_data()
+        return int(sum(getattr(model, f).size for f in MODEL_STATE_FIELDS))
+
+    def set_model_state(self, model_state: np.ndarray) -> None:
+        """Write back a ``get_model_state()`` (call ``set_sim_state`` after it, which recomputes poses).
+
+        Raises:
+            ValueError: ``model_state`` has the wrong shape (it comes from another task).
+        """
+        model, _ = self._sim_model_data()
+        model_state = np.asarray(model_state, dtype=np.float64)
+        if model_state.shape != (self.model_state_size,):
+            raise ValueError(
+                f"{type(self).__name__}: model_state has shape {model_state.shape}, expected "
+                f"({self.model_state_size},): it comes from another task or another version of its model"
+            )
+        offset = 0
+        for field in MODEL_STATE_FIELDS:
+            target = getattr(model, field)
+            target[...] = model_state[offset : offset + target.size].reshape(target.shape)
+            offset += target.size
+
+    def render_camera(self, camera: Camera) -> np.ndarray:
+        """The current simulator state through ``camera`` (from ``make_camera``): uint8 (S, S, 3)."""
+        return camera.render(self._sim_model_data()[1])
+
     # -- gymnasium API -------------------------------------------------------------------------
     def _observation(self) -> dict[str, np.ndarray]:
         assert self._camera is not None
-        _, data = self._sim_model_data()
-        self._frame = self._camera.render(data)
+        self._refresh_derived()
+        if self.render_pixels:
+            self._frame = self._camera.render(self._sim_model_data()[1])
+        else:
+            self._frame = np.zeros((self.image_size, self.image_size, 3), np.uint8)
         obs = {"pixels": self._frame}
         if "proprio" in self.observation_space.spaces:
             obs["proprio"] = np.asarray(self._sim_proprio(), dtype=np.float32)

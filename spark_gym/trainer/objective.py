@@ -158,7 +158,6 @@ class PostTrainingObjective(nn.Module):
             "trainable": encoder_trainable + decoder,
         }
 
-
     def flops_per_sample(self) -> int:
         """Analytic forward FLOPs (2 x multiply-accumulates) of one training sample."""
         raise NotImplementedError

@@ -100,3 +100,37 @@ def test_gpu_trainer_script_runs_on_a_cpu(tmp_path):
     (row,) = json.loads(out.read_text())["results"]
     assert row["encoder"] == "vit-micro-random" and row["pairs_per_s"] > 0
     assert row["mfu"] == pytest.approx(row["train_flops_per_pair"] * row["pairs_per_s"] / 1e12, rel=1e-6)
+
+
+def test_experts(tmp_path):
+    out = tmp_path / "e.json"
+    run(
+        "experts.py", "--suites", "metaworld", "dmc", "--metaworld-tasks", "reach", "--dmc-tasks", "humanoid-run",
+        "--episodes", "1", "--dmc-episodes", "1", "--timing-demos", "1", "--render-size", "16", "--workers", "1",
+        "--out", str(out),
+    )  # fmt: skip
+    record = json.loads(out.read_text())
+    rows = {r["env_id"]: r for r in record["results"]}
+    reach = rows["SparkGym/Metaworld-reach-v0"]
+    assert reach["episodes"] == 1 and 0.0 <= reach["success_rate"] <= 1.0
+    if reach["success_rate"]:
+        assert reach["timed_demos"] == 1 and reach["target_demos"] == 25 and reach["extrapolated"]
+        assert reach["collect_s_for_target"] > reach["timed_collect_s"] > 0
+        assert reach["render_size"] == 16 and reach["render_ms_per_frame"] > 0
+    # A DMC task is measured if its expert's weights exist, else skipped with a note.
+    humanoid = "SparkGym/DMC-humanoid-run-v0"
+    assert humanoid in rows or any(note.startswith(humanoid) for note in record["machine"]["skipped"])
+    assert "| SparkGym/Metaworld-reach-v0 | 1 |" in out.with_suffix(".md").read_text()
+
+
+def test_bc_speed(tmp_path):
+    out = tmp_path / "b.json"
+    run(
+        "bc_speed.py", "--episodes", "1", "--image-size", "32", "--encoder", "vit-micro-random",
+        "--timed-steps-encoded", "2", "--timed-steps-cached", "4", "--out", str(out),
+    )  # fmt: skip
+    (row,) = json.loads(out.read_text())["results"]
+    assert row["demo_frames"] == 500 and row["cached_step_ms"] > 0 and row["encoded_step_ms"] > 0
+    assert row["protocol_ratio"] == pytest.approx(
+        row["protocol_encoded_s"] / (row["caching_s"] + row["protocol_steps"] * row["cached_step_ms"] / 1e3), rel=1e-6
+    )

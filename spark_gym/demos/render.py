@@ -1,0 +1,181 @@
+"""Re-render stored demos from any camera at any size: ``render_demos`` (``spark-gym demos render``).
+
+Frames come from the stored simulator states (``sim_states`` with the episode's ``model_state``) through
+the env's own renderer, so they equal what a live env with that camera and image size shows, bit for bit:
+one collection serves every camera and resolution.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .parallel import check_workers, on_release, ordered_map
+from .storage import DemoFile, Episode, update_demos, write_pixels
+
+
+def make_render_env(env_id: str, env_kwargs: dict[str, Any]) -> Any:
+    """The unwrapped env a demo file was collected in, with its own rendering switched off."""
+    import gymnasium as gym
+
+    import spark_gym  # noqa: F401  (registers the ids; sets MUJOCO_GL before mujoco loads)
+
+    env = gym.make(env_id, **env_kwargs).unwrapped
+    env.render_pixels = False
+    return env
+
+
+def render_episode(
+    env: Any, episode: Episode, camera: str | None = None, size: int | None = None, *, renderer: Any = None
+) -> np.ndarray:
+    """An episode's frames from ``camera`` at ``size``: uint8 (T+1, size, size, 3).
+
+    Args:
+        env: the unwrapped env of the demo file's id (e.g. from ``make_render_env``).
+        episode: an episode with ``sim_states`` and ``model_state``.
+        camera: one of ``env.valid_cameras``; ``None`` is the env's camera.
+        size: frame side, pixels; ``None`` is the env's ``image_size``.
+        renderer: a ``env.make_camera(camera, size)`` to reuse (then ``camera`` and ``size`` are ignored).
+            Each new one costs a GL context (seconds with software rendering), so reuse it across episodes.
+
+    Raises:
+        ValueError: the episode has no simulator states, or the camera or size is invalid.
+    """
+    if episode.sim_states is None or episode.model_state is None:
+        raise ValueError(
+            "this episode has no stored simulator states (imported from a dataset without them?), so it cannot "
+            "be re-rendered; collect demos with spark-gym demos collect, which always stores them"
+        )
+    own = renderer is None
+    renderer = env.make_camera(camera, size) if own else renderer
+    try:
+        env.set_model_state(episode.model_state)
+        frames = []
+        for state in episode.sim_states:
+            env.set_sim_state(state)
+            frames.append(env.render_camera(renderer))
+    finally:
+        if own:
+            renderer.close()
+    return np.stack(frames)
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(path: str, env_id: str, env_kwargs: dict[str, Any], camera: str, size: int) -> None:
+    env = make_render_env(env_id, env_kwargs)
+    _WORKER.update(path=path, env=env, renderer=env.make_camera(camera, size))
+    on_release(_close_worker)
+
+
+def _close_worker() -> None:
+    env, renderer = _WORKER.pop("env", None), _WORKER.pop("renderer", None)
+    _WORKER.clear()
+    if renderer is not None:
+        renderer.close()
+    if env is not None:
+        env.close()
+
+
+def _render_one(index: int) -> np.ndarray:
+    with DemoFile(_WORKER["path"]) as demos:
+        episode = demos.episode(index, pixels=False)
+    return render_episode(_WORKER["env"], episode, renderer=_WORKER["renderer"])
+
+
+def demo_paths(demos: str | os.PathLike) -> list[Path]:
+    """``demos`` itself if it is a file, else the ``*.hdf5`` files in that folder (sorted)."""
+    path = Path(demos)
+    if path.is_dir():
+        found = sorted(path.glob("*.hdf5"))
+        if not found:
+            raise ValueError(f"demos={str(path)!r} is a folder without .hdf5 demo files")
+        return found
+    if not path.exists():
+        raise FileNotFoundError(f"demos={str(path)!r}: no such file or folder")
+    return [path]
+
+
+def render_demos(
+    demos: str | os.PathLike,
+    *,
+    camera: str | None = None,
+    size: int | None = None,
+    out: str | os.PathLike | None = None,
+    workers: int | None = None,
+    progress: bool = False,
+) -> Path:
+    """Render every episode of a demo file from ``camera`` at ``size`` and store the frames.
+
+    The frames go to ``episodes/<i>/pixels/<camera>/<size>`` (replacing that view if present), in the same
+    file by default, written to a copy that is renamed into place when complete.
+
+    Args:
+        demos: a demo file.
+        camera: a camera of the file's env (``None``: the file's camera).
+        size: frame side, pixels (``None``: the file's image size).
+        out: write a new file there instead of updating ``demos``.
+        workers: processes (> 0); ``None``: one per core.
+        progress: show a progress bar.
+
+    Returns:
+        The path written.
+
+    Raises:
+        ValueError: the file has no simulator states, the camera is not the env's, the size is invalid.
+    """
+    workers = check_workers(workers)
+    path = Path(demos)
+    with DemoFile(path) as file:
+        meta, count, has_states = file.meta, len(file), file.has_sim_states
+    if not has_states:
+        raise ValueError(
+            f"demos={str(path)!r} stores no simulator states ({meta.source}), so it cannot be re-rendered; "
+            f"collect demos with: spark-gym demos collect --env {meta.env_id}"
+        )
+    probe = make_render_env(meta.env_id, meta.env_kwargs)
+    try:
+        probe.make_camera(camera, size)  # validates the camera and size before any work
+        camera = probe.camera_name if camera is None else camera
+        size = probe.image_size if size is None else int(size)
+        quality = probe.render_quality
+    finally:
+        probe.close()
+    frames = ordered_map(
+        _render_one,
+        range(count),
+        workers=min(workers, count),
+        initializer=_init_worker,
+        initargs=(str(path), meta.env_id, meta.env_kwargs, camera, size),
+    )
+    with update_demos(path, out) as file, _Bar(progress, f"render {camera} {size}px", count) as advance:
+        try:
+            for name, episode_frames in zip(sorted(file["episodes"]), frames, strict=True):
+                write_pixels(file["episodes"][name], (camera, size), episode_frames, render_quality=quality)
+                advance()
+        finally:
+            frames.close()
+    return Path(path if out is None else out)
+
+
+class _Bar:
+    def __init__(self, enabled: bool, description: str, total: int) -> None:
+        self.enabled, self.description, self.total = enabled, description, total
+
+    def __enter__(self) -> Any:
+        if not self.enabled:
+            return lambda: None
+        from rich.progress import Progress
+
+        self._bar = Progress()
+        self._bar.__enter__()
+        task = self._bar.add_task(self.description, total=self.total)
+        return lambda: self._bar.advance(task)
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.enabled:
+            self._bar.__exit__(*exc)
