@@ -1,0 +1,16 @@
+"""Behaviour cloning on frozen encoder features (or the oracle state), with the evaluation protocols of
+CortexBench (Meta-World, DMC), R3M (Kitchen) and the SPARK paper.
+
+Example:
+    >>> from spark_gym.bc import preset, run_bc
+    >>> protocol = preset("cortexbench-metaworld").replace(seeds=(100,), epochs=20, eval_every=10)
+    >>> result = run_bc("demos/Metaworld-drawer-open-v0.hdf5", protocol, encoder="vit-tiny-random")
+    >>> result.best_mean, result.final_mean     # success at the last step, mean over seeds
+"""
+
+from __future__ import annotations
+
+from .protocols import PRESET_NAMES, BCProtocol, default_preset, preset
+from .run import BCResult, run_bc
+
+__all__ = ["PRESET_NAMES", "BCProtocol", "BCResult", "default_preset", "preset", "run_bc"]

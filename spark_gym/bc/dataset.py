@@ -1,0 +1,181 @@
+"""BC training data from a demo file: per-frame encoder features cached on disk, then the policy inputs (history
+and proprio, built exactly as the online wrappers build them) and the action targets.
+
+The cache holds one float32 (T+1, D) array of CLS features per episode, keyed by a hash of everything that decides
+them: the encoder's weights and preprocessing, the demo file, the camera, the image size and the compute dtype. A
+second run with the same key reads the cache and runs no encoder forward.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spark_gym.wrappers.features import FeatureHistory
+
+DEFAULT_CACHE = Path(os.environ.get("SPARK_GYM_CACHE", Path.home() / ".cache" / "spark-gym")) / "features"
+ENCODE_BATCH = 64
+
+
+def encoder_fingerprint(encoder: Any) -> str:
+    """sha256 over the encoder's family, preprocessing and every weight's bytes: equal only for identical encoders."""
+    import torch
+
+    digest = hashlib.sha256()
+    digest.update(json.dumps(encoder.metadata(), sort_keys=True, default=str).encode())
+    for name, tensor in encoder.state_dict().items():
+        digest.update(name.encode())
+        digest.update(tensor.detach().to("cpu", torch.float32).contiguous().numpy().tobytes())
+    return digest.hexdigest()
+
+
+def file_fingerprint(path: str | os.PathLike) -> str:
+    """sha256 of a file's bytes (demo files are written once and renamed into place, so this is stable)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 22), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def cache_key(encoder_hash: str, demos_hash: str, camera: str, image_size: int, dtype: str) -> str:
+    record = {"encoder": encoder_hash, "demos": demos_hash, "camera": camera, "size": image_size, "dtype": dtype}
+    return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:32]
+
+
+@dataclass
+class CachedFeatures:
+    """Per-episode features and where they came from.
+
+    Attributes:
+        features: one float32 (T_i + 1, D) array per episode, frame t of episode i.
+        path: the cache file.
+        from_cache: whether they were read rather than computed.
+        frames_encoded: encoder forwards' frame count in this call (0 when read from the cache).
+    """
+
+    features: list[np.ndarray]
+    path: Path
+    from_cache: bool
+    frames_encoded: int
+
+
+def episode_frames(demo_path: str | os.PathLike, episodes: Sequence[Any], env_id: str, env_kwargs: dict,
+                   camera: str, image_size: int) -> list[np.ndarray]:  # fmt: skip
+    """uint8 (T+1, S, S, 3) frames per episode: stored pixels for the view when present, else re-rendered from the
+    stored simulator states (bit-identical to what the env rendered live)."""
+    view = (camera, image_size)
+    missing = [i for i, ep in enumerate(episodes) if view not in ep.pixels]
+    frames: list[np.ndarray | None] = [ep.pixels.get(view) for ep in episodes]
+    if missing:
+        from spark_gym.demos.render import make_render_env, render_episode
+
+        env = make_render_env(env_id, env_kwargs)
+        renderer = env.make_camera(camera, image_size)
+        try:
+            for i in missing:
+                frames[i] = render_episode(env, episodes[i], renderer=renderer)
+        finally:
+            renderer.close()
+            env.close()
+    return [f for f in frames if f is not None]
+
+
+def cached_features(
+    demo_path: str | os.PathLike,
+    episodes: Sequence[Any],
+    encoder: Any,
+    *,
+    env_id: str,
+    env_kwargs: dict,
+    camera: str,
+    image_size: int,
+    dtype: str = "float32",
+    cache_dir: str | os.PathLike | None = None,
+) -> CachedFeatures:
+    """The CLS features of every frame of ``episodes`` (read from the demo file at ``demo_path``), from the cache
+    or computed once with the frozen ``encoder`` and written there atomically.
+
+    Args:
+        demo_path: the demo file (its bytes are part of the cache key).
+        episodes: its episodes (``Episode`` objects), in file order.
+        encoder: a loaded ``SparkEncoder``.
+        env_id, env_kwargs: the demo file's env, to re-render views it does not store.
+        camera, image_size: the view.
+        dtype: ``"float32"`` or ``"bfloat16"`` encoder compute.
+        cache_dir: cache folder (default ``$SPARK_GYM_CACHE/features`` or ``~/.cache/spark-gym/features``).
+    """
+    from spark_gym.wrappers.encoding import FrameEncoder
+
+    folder = Path(cache_dir) if cache_dir is not None else DEFAULT_CACHE
+    key = cache_key(encoder_fingerprint(encoder), file_fingerprint(demo_path), camera, image_size, dtype)
+    path = folder / f"{key}.npz"
+    lengths = [ep.length + 1 for ep in episodes]
+    if path.exists():
+        with np.load(path) as stored:
+            features = [stored[f"episode_{i}"] for i in range(len(episodes)) if f"episode_{i}" in stored]
+        shapes = [f.shape for f in features]
+        if shapes != [(n, encoder.embed_dim) for n in lengths]:
+            raise ValueError(
+                f"feature cache {str(path)!r} does not fit: it holds {len(shapes)} episodes of shapes {shapes[:2]}..., "
+                f"the encoder gives D = {encoder.embed_dim} for {len(lengths)} episodes of {lengths[:2]}... frames. "
+                "It was written by something else; delete it and rerun"
+            )
+        return CachedFeatures(features, path, from_cache=True, frames_encoded=0)
+    frames = episode_frames(demo_path, episodes, env_id, env_kwargs, camera, image_size)
+    encode = FrameEncoder(encoder, device=None, dtype=dtype, channels_first=False, owner="spark_gym.bc")
+    features = []
+    for clip in frames:
+        parts = [encode(clip[start : start + ENCODE_BATCH]) for start in range(0, len(clip), ENCODE_BATCH)]
+        features.append(np.concatenate(parts).astype(np.float32))
+    folder.mkdir(parents=True, exist_ok=True)
+    staging = folder / f".{key}.{os.getpid()}.tmp.npz"
+    np.savez(staging, **{f"episode_{i}": f for i, f in enumerate(features)})
+    os.replace(staging, path)
+    return CachedFeatures(features, path, from_cache=False, frames_encoded=sum(lengths))
+
+
+def history_inputs(features: np.ndarray, frame_stack: int, fusion: str) -> np.ndarray:
+    """The wrappers' fused history at every step of one episode: (T+1, D) -> (T+1, frame_stack * D).
+
+    Row t is what ``SparkObservationWrapper(frame_stack, fusion)`` returns after t steps: reset fills the history
+    with frame 0, each step pushes the new frame (the wrappers' own :class:`FeatureHistory` does the work).
+    """
+    history = FeatureHistory(1, frame_stack, features.shape[1], fusion)
+    history.reset(features[:1])
+    rows = [history.fused()[0]]
+    for t in range(1, len(features)):
+        history.push(features[t : t + 1])
+        rows.append(history.fused()[0])
+    return np.stack(rows).astype(np.float32)
+
+
+def chunk_targets(actions: np.ndarray, chunk: int) -> np.ndarray:
+    """(T, A) -> (T, chunk * A): row t holds actions t .. t + chunk - 1, the last action repeated past the end."""
+    if chunk == 1:
+        return actions.astype(np.float32)
+    index = np.minimum(np.arange(len(actions))[:, None] + np.arange(chunk)[None, :], len(actions) - 1)
+    return actions[index].reshape(len(actions), -1).astype(np.float32)
+
+
+def training_arrays(
+    inputs: Sequence[np.ndarray], proprio: Sequence[np.ndarray] | None, actions: Sequence[np.ndarray], chunk: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Stack episodes into (sum T, F [+ P]) inputs and (sum T, chunk * A) targets; step t's input is the
+    observation before action t (the final observation T has no action and is dropped)."""
+    xs, ys = [], []
+    for i, (x, a) in enumerate(zip(inputs, actions, strict=True)):
+        steps = len(a)
+        row = x[:steps]
+        if proprio is not None:
+            row = np.concatenate([row, proprio[i][:steps].astype(np.float32)], axis=1)
+        xs.append(row)
+        ys.append(chunk_targets(a, chunk))
+    return np.concatenate(xs).astype(np.float32), np.concatenate(ys)

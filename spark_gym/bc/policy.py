@@ -1,0 +1,43 @@
+"""The BC policy of both protocols: BatchNorm on the input, an MLP, a linear action head; trained with MSE."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class BCPolicy(nn.Module):
+    """``a = head(MLP(BatchNorm(x)))``.
+
+    Args:
+        input_dim: F, the policy input width (features x history [+ proprio]).
+        action_dim: A x chunk, the output width.
+        hidden: hidden widths, e.g. (256, 256, 256).
+        activation: ``"relu"`` or ``"tanh"``.
+        batchnorm: BatchNorm1d on the input (running statistics are used in eval mode).
+
+    Example:
+        >>> policy = BCPolicy(192 * 3 + 4, 4, (256, 256, 256))
+        >>> policy.eval()(torch.zeros(8, 580)).shape
+        torch.Size([8, 4])
+    """
+
+    def __init__(
+        self, input_dim: int, action_dim: int, hidden: tuple[int, ...], activation: str = "relu", batchnorm: bool = True
+    ) -> None:
+        super().__init__()
+        act = {"relu": nn.ReLU, "tanh": nn.Tanh}[activation]
+        layers: list[nn.Module] = [nn.BatchNorm1d(input_dim)] if batchnorm else []
+        width = input_dim
+        for size in hidden:
+            layers += [nn.Linear(width, size), act()]
+            width = size
+        layers.append(nn.Linear(width, action_dim))
+        self.net = nn.Sequential(*layers)
+        self.input_dim, self.action_dim = input_dim, action_dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """float32 (B, F) -> float32 (B, A x chunk)."""
+        if x.ndim != 2 or x.shape[1] != self.input_dim:
+            raise ValueError(f"BCPolicy expects inputs (B, {self.input_dim}), got {tuple(x.shape)}")
+        return self.net(x)

@@ -1,0 +1,170 @@
+"""Behaviour-cloning protocols: the published settings of CortexBench (Meta-World, DMC), R3M (Kitchen) and the
+SPARK paper, as presets of one dataclass whose every field can be overridden.
+
+Settings from the public configs (see DESIGN.md, "Behaviour-cloning protocols"). Where spark-gym differs and why:
+
+* Images: CortexBench and R3M render 256 px, resize to 256 and centre-crop 224. spark-gym renders at
+  ``image_size`` (224) and lets the encoder's own preprocessing resize; no crop, so the cached demo features and the
+  online evaluation see exactly the same pixels without a cropping step in the wrapper.
+* Kitchen horizon: R3M's 50 steps are too short for our scripted experts on ldoor/micro (~125-190 steps to
+  success), so evaluation runs for each registered env's own horizon (``horizon=None``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from dataclasses import dataclass
+
+ACTIVATIONS = ("relu", "tanh")
+CRITERIA = ("last", "any", "score")
+SUITES = ("Meta-World", "Kitchen", "DeepMind Control")
+
+
+@dataclass
+class BCProtocol:
+    """How one behaviour-cloning evaluation runs.
+
+    Attributes:
+        name: the preset it came from.
+        demos: demonstrations to train on (the first ``demos`` episodes of the file).
+        image_size: render side, pixels (the encoder resizes to its input size).
+        camera: env camera; ``None`` is the env's protocol camera (the demos' camera must match).
+        frame_stack: frames of history in the policy input.
+        fusion: ``"concat"`` or ``"flare"`` (CortexBench's feature deltas).
+        proprio: append the env's proprioception to the features.
+        hidden: MLP hidden widths.
+        activation: ``"relu"`` or ``"tanh"``.
+        batchnorm: BatchNorm1d on the policy input (both papers; statistics frozen at evaluation).
+        epochs: passes over the demo frames (CortexBench); ``None`` when ``steps`` is used.
+        steps: optimizer steps (R3M); ``None`` when ``epochs`` is used.
+        batch_size: samples per step.
+        lr: Adam learning rate.
+        eval_every: epochs (or steps, for step-based protocols) between evaluations; the last one always runs.
+        eval_episodes: rollouts per evaluation.
+        seeds: training seeds; each trains its own policy. Evaluation episode ``i`` uses env seed ``10_000 + i``
+            for every seed and encoder, so comparisons see the same starts.
+        criterion: ``"last"`` (success at the final step, CortexBench's Meta-World rule), ``"any"`` (at any step),
+            or ``"score"`` (DMC: return / 1000).
+        horizon: evaluation steps per episode; ``None`` is the registered env's ``max_episode_steps``.
+        chunk: predict the next ``chunk`` actions and execute them open-loop (action chunking; 1 disables it).
+    """
+
+    name: str
+    demos: int
+    image_size: int = 224
+    camera: str | None = None
+    frame_stack: int = 3
+    fusion: str = "flare"
+    proprio: bool = True
+    hidden: tuple[int, ...] = (256, 256, 256)
+    activation: str = "relu"
+    batchnorm: bool = True
+    epochs: int | None = 100
+    steps: int | None = None
+    batch_size: int = 256
+    lr: float = 1e-3
+    eval_every: int = 5
+    eval_episodes: int = 25
+    seeds: tuple[int, ...] = (100, 200, 300)
+    criterion: str = "last"
+    horizon: int | None = None
+    chunk: int = 1
+
+    def __post_init__(self) -> None:
+        self.hidden = tuple(int(h) for h in self.hidden)
+        self.seeds = tuple(int(s) for s in self.seeds)
+        for name in ("demos", "image_size", "frame_stack", "batch_size", "eval_every", "eval_episodes", "chunk"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"BCProtocol.{name}={value!r} must be an int >= 1")
+        if (self.epochs is None) == (self.steps is None):
+            raise ValueError(
+                f"BCProtocol: set exactly one of epochs={self.epochs!r} (CortexBench) and steps={self.steps!r} (R3M)"
+            )
+        for name in ("epochs", "steps", "horizon"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise ValueError(f"BCProtocol.{name}={value!r} must be an int >= 1 or None")
+        if not self.seeds:
+            raise ValueError("BCProtocol.seeds is empty; give at least one training seed, e.g. seeds=(100,)")
+        if self.fusion not in ("concat", "flare"):
+            raise ValueError(f"BCProtocol.fusion={self.fusion!r} is unknown; use 'concat' or 'flare'")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"BCProtocol.activation={self.activation!r} is unknown; use 'relu' or 'tanh'")
+        if self.criterion not in CRITERIA:
+            raise ValueError(f"BCProtocol.criterion={self.criterion!r} is unknown; use one of {CRITERIA}")
+        if not self.lr > 0:
+            raise ValueError(f"BCProtocol.lr={self.lr!r} must be > 0")
+        if any(h < 1 for h in self.hidden):
+            raise ValueError(f"BCProtocol.hidden={self.hidden!r}: every width must be >= 1")
+
+    @property
+    def step_based(self) -> bool:
+        return self.steps is not None
+
+    def replace(self, **overrides: object) -> BCProtocol:
+        """A copy with ``overrides`` applied (validated again)."""
+        unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            names = [f.name for f in dataclasses.fields(self)]
+            raise ValueError(f"BCProtocol has no field(s) {unknown}; fields: {names}")
+        return dataclasses.replace(self, **overrides)
+
+
+def _cortexbench_metaworld() -> BCProtocol:
+    return BCProtocol(name="cortexbench-metaworld", demos=25, eval_episodes=25, criterion="last")
+
+
+def _cortexbench_dmc() -> BCProtocol:
+    return BCProtocol(name="cortexbench-dmc", demos=100, proprio=False, eval_episodes=10, criterion="score")
+
+
+def _r3m_kitchen() -> BCProtocol:
+    return BCProtocol(
+        name="r3m-kitchen",
+        demos=25,
+        frame_stack=1,
+        fusion="concat",
+        hidden=(256, 256),
+        activation="tanh",
+        epochs=None,
+        steps=20_000,
+        batch_size=32,
+        eval_every=1000,
+        eval_episodes=50,
+        seeds=(0, 1, 2),
+        criterion="any",
+    )
+
+
+PRESET_NAMES = ("cortexbench-metaworld", "cortexbench-dmc", "r3m-kitchen", "paper")
+SUITE_PRESETS = {"Meta-World": "cortexbench-metaworld", "DeepMind Control": "cortexbench-dmc", "Kitchen": "r3m-kitchen"}
+
+
+def preset(name: str, suite: str | None = None) -> BCProtocol:
+    """A protocol by name. ``"paper"`` needs the ``suite``: the SPARK paper's own runs (Kitchen: R3M's settings,
+    20k steps, eval every 1k, 4 seeds; Meta-World and DMC: CortexBench's, 100 epochs, eval every 5, 5 seeds).
+
+    Raises:
+        ValueError: unknown name (with the closest ones), or ``"paper"`` without a known suite.
+    """
+    if name not in PRESET_NAMES:
+        close = difflib.get_close_matches(name, PRESET_NAMES, n=2, cutoff=0.4)
+        hint = f" Did you mean {' or '.join(map(repr, close))}?" if close else ""
+        raise ValueError(f"BC preset {name!r} is unknown.{hint} Presets: {', '.join(PRESET_NAMES)}")
+    if name == "paper":
+        if suite not in SUITE_PRESETS:
+            raise ValueError(f"the 'paper' preset depends on the suite; got suite={suite!r}, use one of {SUITES}")
+        base = preset(SUITE_PRESETS[suite])
+        seeds = (0, 1, 2, 3) if suite == "Kitchen" else (100, 200, 300, 400, 500)
+        return base.replace(name="paper", seeds=seeds)
+    return {"cortexbench-metaworld": _cortexbench_metaworld, "cortexbench-dmc": _cortexbench_dmc,
+            "r3m-kitchen": _r3m_kitchen}[name]()  # fmt: skip
+
+
+def default_preset(suite: str) -> BCProtocol:
+    """The suite's standard protocol (CortexBench for Meta-World and DMC, R3M for Kitchen)."""
+    if suite not in SUITE_PRESETS:
+        raise ValueError(f"no BC protocol for suite {suite!r}; suites: {SUITES}")
+    return preset(SUITE_PRESETS[suite])

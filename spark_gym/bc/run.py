@@ -1,0 +1,262 @@
+"""One behaviour-cloning evaluation end to end: demos -> cached features -> a policy per seed -> online
+evaluations during training -> best and final scores per seed, their mean and standard deviation."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .dataset import cached_features, history_inputs, training_arrays
+from .evaluate import EvalResult, evaluate
+from .policy import BCPolicy
+from .protocols import BCProtocol
+
+
+@dataclass
+class SeedResult:
+    """One training seed: the evaluation curve and its best and final protocol metric."""
+
+    seed: int
+    curve: list[dict[str, Any]]
+    best: float
+    final: float
+
+
+@dataclass
+class BCResult:
+    """What :func:`run_bc` returns and writes to ``out_dir/results.json``.
+
+    Attributes:
+        env_id: the task.
+        encoder: the encoder spec, or ``"oracle-state"``.
+        protocol: the protocol as run.
+        metric: what the numbers are (``success_last``, ``success_any`` or ``score``).
+        seeds: per-seed results.
+        best_mean, best_std, final_mean, final_std: over seeds (population std).
+        train_samples: (observation, action) pairs trained on.
+        features: how the demo features were obtained (cache path, whether read from the cache).
+        seconds: wall time, total.
+    """
+
+    env_id: str
+    encoder: str
+    protocol: dict[str, Any]
+    metric: str
+    seeds: list[SeedResult]
+    best_mean: float
+    best_std: float
+    final_mean: float
+    final_std: float
+    train_samples: int
+    features: dict[str, Any] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+METRIC_NAMES = {"last": "success_last", "any": "success_any", "score": "score"}
+
+
+def load_training_data(
+    demos: str | os.PathLike, protocol: BCProtocol, *, encoder: Any, env_id: str | None, cache_dir: Any = None
+) -> tuple[np.ndarray, np.ndarray, dict[str, Any], dict[str, Any]]:
+    """(inputs (N, F), targets (N, chunk * A), env_kwargs, feature info) from a demo file under ``protocol``.
+
+    Raises:
+        ValueError: the demos are for another env, hold fewer episodes than ``protocol.demos``, or their camera
+            differs from the protocol's.
+    """
+    from spark_gym.demos.storage import DemoFile
+
+    with DemoFile(demos) as demo_file:
+        meta = demo_file.meta
+        if env_id is not None and env_id != meta.env_id:
+            raise ValueError(
+                f"the demos in {str(demos)!r} are for {meta.env_id!r}, not env={env_id!r}; collect demos for that "
+                f"task: spark-gym demos collect --env {env_id}"
+            )
+        if len(demo_file) < protocol.demos:
+            raise ValueError(
+                f"{str(demos)!r} holds {len(demo_file)} episodes but protocol {protocol.name!r} trains on "
+                f"{protocol.demos}; collect more or pass demos={len(demo_file)}"
+            )
+        if protocol.criterion == "score" and meta.has_success:
+            raise ValueError(f"criterion 'score' is for DMC; {meta.env_id!r} has success flags: use 'last' or 'any'")
+        if protocol.criterion != "score" and not meta.has_success:
+            raise ValueError(
+                f"criterion {protocol.criterion!r} needs success flags, which {meta.env_id!r} does not have; use "
+                "criterion='score' (DMC: return / 1000)"
+            )
+        camera = protocol.camera or meta.env_kwargs.get("camera")
+        env_kwargs = {**meta.env_kwargs, "image_size": protocol.image_size}
+        if camera is not None:
+            env_kwargs["camera"] = camera
+        view = (camera, protocol.image_size)
+        stored = set(demo_file.views)
+        episodes = [demo_file.episode(i, pixels=[view] if view in stored else False) for i in range(protocol.demos)]
+    proprio = [ep.proprio for ep in episodes] if protocol.proprio else None
+    if proprio is not None and proprio[0].shape[1] == 0:
+        raise ValueError(f"protocol {protocol.name!r} asks for proprio but {meta.env_id!r} has none; set proprio=False")
+    if encoder is None:  # oracle: the simulator's state is the input, with no history or proprio
+        inputs = [ep.states.astype(np.float32) for ep in episodes]
+        x, y = training_arrays(inputs, None, [ep.actions for ep in episodes], protocol.chunk)
+        return x, y, env_kwargs, {"source": "oracle-state", "state_dim": int(x.shape[1])}
+    if camera is None:
+        raise ValueError(f"no camera for {meta.env_id!r}: set the protocol's camera")
+    cached = cached_features(
+        demos, episodes, encoder, env_id=meta.env_id, env_kwargs=meta.env_kwargs, camera=camera,
+        image_size=protocol.image_size, cache_dir=cache_dir,
+    )  # fmt: skip
+    inputs = [history_inputs(f, protocol.frame_stack, protocol.fusion) for f in cached.features]
+    x, y = training_arrays(inputs, proprio, [ep.actions for ep in episodes], protocol.chunk)
+    info = {"cache": str(cached.path), "from_cache": cached.from_cache, "frames_encoded": cached.frames_encoded}
+    return x, y, env_kwargs, info
+
+
+def _eval_points(protocol: BCProtocol) -> tuple[int, list[int]]:
+    total = protocol.steps if protocol.step_based else protocol.epochs
+    assert total is not None  # BCProtocol guarantees exactly one
+    points = list(range(protocol.eval_every, total + 1, protocol.eval_every))
+    return total, points if points and points[-1] == total else [*points, total]
+
+
+def train_seed(
+    x: np.ndarray, y: np.ndarray, protocol: BCProtocol, seed: int, evaluate_at: Any, progress: Any = None
+) -> SeedResult:
+    """Train one policy; call ``evaluate_at(policy) -> (EvalResult)`` at the protocol's evaluation points."""
+    torch.manual_seed(seed)
+    generator = torch.Generator().manual_seed(seed)
+    inputs, targets = torch.from_numpy(x), torch.from_numpy(y)
+    policy = BCPolicy(x.shape[1], y.shape[1], protocol.hidden, protocol.activation, protocol.batchnorm)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=protocol.lr)
+    total, points = _eval_points(protocol)
+    curve: list[dict[str, Any]] = []
+    metric = METRIC_NAMES[protocol.criterion]
+    losses: list[float] = []
+
+    def fit(index: torch.Tensor) -> None:
+        if len(index) < 2 and protocol.batchnorm:
+            return  # BatchNorm needs two samples to normalise a training batch
+        policy.train()
+        loss = torch.nn.functional.mse_loss(policy(inputs[index]), targets[index])
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        losses.append(float(loss.detach()))
+
+    for unit in range(1, total + 1):
+        if protocol.step_based:
+            fit(torch.randint(len(inputs), (protocol.batch_size,), generator=generator))
+        else:
+            order = torch.randperm(len(inputs), generator=generator)
+            for start in range(0, len(order), protocol.batch_size):
+                fit(order[start : start + protocol.batch_size])
+        if unit in points:
+            result: EvalResult = evaluate_at(policy)
+            curve.append(
+                {
+                    ("step" if protocol.step_based else "epoch"): unit,
+                    "train_loss": float(np.mean(losses[-50:])) if losses else math.nan,
+                    "success_last": result.success_last,
+                    "success_any": result.success_any,
+                    "score": result.score,
+                }
+            )
+        if progress is not None:
+            progress(1)
+    values = [c[metric] for c in curve]
+    return SeedResult(seed=seed, curve=curve, best=float(max(values)), final=float(values[-1]))
+
+
+def run_bc(
+    demos: str | os.PathLike,
+    protocol: BCProtocol,
+    *,
+    encoder: str | Any | None = "vit-tiny-random",
+    env_id: str | None = None,
+    out_dir: str | os.PathLike = "runs/bc",
+    num_envs: int = 5,
+    device: str = "cpu",
+    cache_dir: str | os.PathLike | None = None,
+    progress: bool = True,
+) -> BCResult:
+    """Behaviour cloning on frozen features (or the oracle state) with online evaluation, per ``protocol``.
+
+    Args:
+        demos: a demo file (``spark-gym demos collect``).
+        protocol: see :mod:`spark_gym.bc.protocols` (``preset(...)``, then ``.replace(...)``).
+        encoder: preset / ``hf:`` id / directory / loaded ``SparkEncoder``; ``None`` trains on the oracle state.
+        env_id: the task; checked against the demos (default: the demos' env).
+        out_dir: where ``results.json`` and ``curves.png`` go.
+        num_envs: envs per evaluation batch.
+        device: encoder device.
+        cache_dir: the feature cache folder.
+        progress: a progress bar over training.
+    """
+    from spark_gym.demos.storage import read_meta
+
+    from .report import plot_curves, print_table
+
+    started = time.perf_counter()
+    meta = read_meta(demos)
+    env_id = env_id or meta.env_id
+    loaded = None
+    if encoder is not None:
+        from spark_gym.encoders import SparkEncoder, load_encoder
+
+        loaded = encoder if isinstance(encoder, SparkEncoder) else load_encoder(encoder, device=device)
+    x, y, env_kwargs, feature_info = load_training_data(demos, protocol, encoder=loaded, env_id=env_id,
+                                                        cache_dir=cache_dir)  # fmt: skip
+    action_dim = y.shape[1] // protocol.chunk
+
+    def evaluate_at(policy: torch.nn.Module) -> EvalResult:
+        return evaluate(policy, env_id=env_id, env_kwargs=env_kwargs, protocol=protocol, encoder=loaded,
+                        num_envs=num_envs, action_dim=action_dim)  # fmt: skip
+
+    total, _ = _eval_points(protocol)
+    bar = _bar(progress, total * len(protocol.seeds), env_id)
+    try:
+        seeds = [train_seed(x, y, protocol, seed, evaluate_at, bar.update if bar else None) for seed in protocol.seeds]
+    finally:
+        if bar is not None:
+            bar.close()
+    best, final = [s.best for s in seeds], [s.final for s in seeds]
+    result = BCResult(
+        env_id=env_id,
+        encoder="oracle-state" if loaded is None else str(loaded.source),
+        protocol=asdict(protocol),
+        metric=METRIC_NAMES[protocol.criterion],
+        seeds=seeds,
+        best_mean=float(np.mean(best)),
+        best_std=float(np.std(best)),
+        final_mean=float(np.mean(final)),
+        final_std=float(np.std(final)),
+        train_samples=len(x),
+        features=feature_info,
+        seconds=time.perf_counter() - started,
+    )
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(result.to_dict(), indent=1))
+    plot_curves([result], out / "curves.png")
+    print_table([result])
+    return result
+
+
+def _bar(enabled: bool, total: int, name: str) -> Any:
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total, desc=f"bc {name}", unit="it", dynamic_ncols=True)

@@ -1,0 +1,179 @@
+"""Behaviour cloning on real demos and real envs: protocol presets, training inputs against hand computations,
+the feature cache against fresh encodings and its reuse, a tiny end-to-end run, BatchNorm at evaluation, errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from spark_gym.bc import BCProtocol, preset, run_bc
+from spark_gym.bc.dataset import cached_features, chunk_targets, history_inputs
+from spark_gym.bc.policy import BCPolicy
+from spark_gym.encoders import load_encoder
+
+ENV = "SparkGym/Metaworld-reach-v0"
+pytestmark = pytest.mark.sim
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory) -> Path:
+    from spark_gym.demos.collect import collect_demos
+
+    folder = tmp_path_factory.mktemp("demos")
+    # Live frames stored, so the tests encode them instead of re-rendering 1000 frames each time.
+    return collect_demos(ENV, episodes=2, out=folder, noise=0.1, image_size=32, workers=1, pixels=True)
+
+
+def tiny(**overrides) -> BCProtocol:
+    values = dict(demos=2, image_size=32, epochs=2, eval_every=1, eval_episodes=2, seeds=(1,), horizon=12,
+                  hidden=(32, 32), batch_size=64)  # fmt: skip
+    values.update(overrides)
+    return preset("cortexbench-metaworld").replace(**values)
+
+
+def test_presets_hold_the_published_settings():
+    mw, dmc, kitchen = preset("cortexbench-metaworld"), preset("cortexbench-dmc"), preset("r3m-kitchen")
+    assert (mw.demos, mw.frame_stack, mw.fusion, mw.proprio, mw.hidden, mw.epochs, mw.batch_size, mw.lr) == (
+        25, 3, "flare", True, (256, 256, 256), 100, 256, 1e-3)  # fmt: skip
+    assert (mw.eval_every, mw.eval_episodes, mw.seeds, mw.criterion) == (5, 25, (100, 200, 300), "last")
+    assert (dmc.demos, dmc.proprio, dmc.eval_episodes, dmc.criterion) == (100, False, 10, "score")
+    assert (kitchen.frame_stack, kitchen.hidden, kitchen.activation, kitchen.steps, kitchen.batch_size) == (
+        1, (256, 256), "tanh", 20_000, 32)  # fmt: skip
+    assert (kitchen.eval_every, kitchen.eval_episodes) == (1000, 50)
+    assert preset("paper", "Kitchen").seeds == (0, 1, 2, 3) and preset("paper", "Kitchen").steps == 20_000
+    assert preset("paper", "Meta-World").seeds == (100, 200, 300, 400, 500)
+
+
+def test_history_inputs_match_a_hand_computation():
+    rng = np.random.default_rng(0)
+    features = rng.normal(size=(6, 4)).astype(np.float32)
+
+    def frames(t: int, k: int) -> list[np.ndarray]:
+        return [features[max(0, t - k + 1 + i)] for i in range(k)]  # oldest first; reset repeats frame 0
+
+    concat = history_inputs(features, 3, "concat")
+    flare = history_inputs(features, 3, "flare")
+    for t in range(6):
+        f = frames(t, 3)
+        np.testing.assert_array_equal(concat[t], np.concatenate(f))
+        np.testing.assert_allclose(flare[t], np.concatenate([f[1] - f[0], f[2] - f[1], f[2]]), rtol=1e-6)
+    np.testing.assert_array_equal(history_inputs(features, 1, "flare"), features)
+
+
+def test_chunk_targets_repeat_the_last_action():
+    actions = np.arange(8, dtype=np.float32).reshape(4, 2)
+    expected = [[0, 1, 2, 3, 4, 5], [2, 3, 4, 5, 6, 7], [4, 5, 6, 7, 6, 7], [6, 7, 6, 7, 6, 7]]
+    np.testing.assert_array_equal(chunk_targets(actions, 3), expected)
+
+
+def test_cached_features_equal_fresh_ones_and_are_reused(demos, tmp_path):
+    from spark_gym.demos.storage import load_demos, read_meta
+
+    meta = read_meta(demos)
+    view = (meta.env_kwargs["camera"], 32)
+    episodes = load_demos(demos, pixels=[view])
+    encoder = load_encoder("vit-micro-random")
+    calls = []
+    encoder.register_forward_hook(lambda *args: calls.append(1))
+    kwargs = dict(env_id=ENV, env_kwargs=meta.env_kwargs, camera=view[0], image_size=32, cache_dir=tmp_path)
+    first = cached_features(demos, episodes, encoder, **kwargs)
+    assert not first.from_cache and first.frames_encoded == sum(ep.length + 1 for ep in episodes) and calls
+    with torch.no_grad():
+        fresh = encoder(episodes[1].pixels[view]).cls.numpy()
+    np.testing.assert_allclose(first.features[1], fresh, atol=1e-5)
+    calls.clear()
+    second = cached_features(demos, episodes, encoder, **kwargs)
+    assert second.from_cache and second.frames_encoded == 0 and calls == []
+    for a, b in zip(first.features, second.features, strict=True):
+        np.testing.assert_array_equal(a, b)
+    other = cached_features(demos, episodes, load_encoder("clip-tiny-random"), **kwargs)
+    assert other.path != first.path  # another encoder, another key
+    np.savez(first.path, episode_0=np.zeros((3, 5), np.float32))  # a foreign file under this key
+    with pytest.raises(ValueError, match=r"feature cache .* does not fit.*delete it and rerun"):
+        cached_features(demos, episodes, encoder, **kwargs)
+
+
+def test_views_the_file_lacks_are_rerendered_from_the_stored_states(demos):
+    import dataclasses
+
+    from spark_gym.bc.dataset import episode_frames
+    from spark_gym.demos.storage import load_demos, read_meta
+
+    meta = read_meta(demos)
+    view = (meta.env_kwargs["camera"], 32)
+    full = load_demos(demos, pixels=[view])[0]
+    short = dataclasses.replace(full, actions=full.actions[:4], sim_states=full.sim_states[:5], pixels={})
+    (frames,) = episode_frames(demos, [short], ENV, meta.env_kwargs, view[0], 32)
+    np.testing.assert_array_equal(frames, full.pixels[view][:5])
+
+
+def test_a_tiny_bc_run_end_to_end(demos, tmp_path):
+    result = run_bc(demos, tiny(), encoder="vit-micro-random", out_dir=tmp_path / "bc", cache_dir=tmp_path,
+                    num_envs=2, progress=False)  # fmt: skip
+    saved = json.loads((tmp_path / "bc" / "results.json").read_text())
+    assert saved["env_id"] == ENV and saved["metric"] == "success_last" and len(saved["seeds"]) == 1
+    curve = saved["seeds"][0]["curve"]
+    assert [c["epoch"] for c in curve] == [1, 2] and all(0 <= c["success_last"] <= 1 for c in curve)
+    assert result.train_samples == 2 * 500 and result.features["from_cache"] is False
+    assert (tmp_path / "bc" / "curves.png").read_bytes()[:4] == b"\x89PNG"
+    again = run_bc(demos, tiny(), encoder="vit-micro-random", out_dir=tmp_path / "bc2", cache_dir=tmp_path,
+                   num_envs=2, progress=False)  # fmt: skip
+    assert again.features["from_cache"] is True and again.features["frames_encoded"] == 0
+
+
+def test_oracle_bc_runs_on_the_state(demos, tmp_path):
+    result = run_bc(demos, tiny(criterion="any"), encoder=None, out_dir=tmp_path, num_envs=2, progress=False)
+    assert result.encoder == "oracle-state" and result.features["state_dim"] == 39
+    assert result.metric == "success_any"
+
+
+def test_batchnorm_policies_evaluate_in_eval_mode():
+    torch.manual_seed(0)
+    policy = BCPolicy(6, 2, (8,))
+    policy.train()
+    policy(torch.randn(64, 6) * 3 + 1)  # moves the running statistics
+    policy.eval()
+    x = torch.randn(5, 6)
+    torch.testing.assert_close(policy(x[:1]), policy(x)[:1])  # no dependence on the rest of the batch
+
+
+def test_bad_input(demos, tmp_path):
+    with pytest.raises(ValueError, match=r"BC preset 'cortexbench-metaword' is unknown\. Did you mean"):
+        preset("cortexbench-metaword")
+    with pytest.raises(ValueError, match=r"seeds is empty"):
+        tiny(seeds=())
+    with pytest.raises(ValueError, match=r"chunk=0 must be an int >= 1"):
+        tiny(chunk=0)
+    with pytest.raises(ValueError, match=r"set exactly one of epochs"):
+        tiny(steps=10)
+    with pytest.raises(ValueError, match=r"the 'paper' preset depends on the suite"):
+        preset("paper")
+    with pytest.raises(ValueError, match=r"are for 'SparkGym/Metaworld-reach-v0', not env='SparkGym/Metaworld-hammer"):
+        run_bc(demos, tiny(), encoder=None, env_id="SparkGym/Metaworld-hammer-v0", out_dir=tmp_path, progress=False)
+    with pytest.raises(ValueError, match=r"holds 2 episodes but protocol .* trains on 5"):
+        run_bc(demos, tiny(demos=5), encoder=None, out_dir=tmp_path, progress=False)
+    with pytest.raises(ValueError, match=r"criterion 'score' is for DMC"):
+        run_bc(demos, tiny(criterion="score"), encoder=None, out_dir=tmp_path, progress=False)
+    with pytest.raises(ValueError, match=r"has no field\(s\) \['epoch'\]"):
+        tiny().replace(epoch=3)
+
+
+def test_cli_runs_and_reports_bad_input_in_one_line(demos, tmp_path):
+    import subprocess
+    import sys
+
+    base = [sys.executable, "-m", "spark_gym.cli", "bc", "--demos", str(demos)]
+    out = subprocess.run(
+        [*base, "--oracle", "--epochs", "1", "--eval-every", "1", "--eval-episodes", "1", "--num-demos", "2",
+         "--horizon", "5", "--seeds", "3", "--image-size", "32", "--out-dir", str(tmp_path), "--no-progress"],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads((tmp_path / "results.json").read_text())["protocol"]["seeds"] == [3]
+    bad = subprocess.run([*base, "--preset", "cortex"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 1 and "spark-gym bc: error: BC preset 'cortex' is unknown" in bad.stderr
+    assert "Traceback" not in bad.stderr
