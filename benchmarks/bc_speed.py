@@ -50,10 +50,15 @@ class Args:
     """Steps timed in the cached variant."""
     protocol_steps: int = 20_000
     """Steps of the whole protocol the total-time ratio is computed for (R3M Kitchen: 20k)."""
+    threads: int | None = None
+    """torch threads for both variants (None: torch's default). On a shared CPU, 1 avoids the thread-pool stalls
+    that make even a small MLP step take hundreds of ms."""
     out: str = str(RESULTS / "bc_speed.json")
 
 
 def main(args: Args) -> dict:
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     folder = Path(tempfile.mkdtemp(prefix="bc-speed-"))
     demos = collect_demos(args.env, episodes=args.episodes, out=folder, image_size=args.image_size, pixels=True,
