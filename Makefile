@@ -34,11 +34,15 @@ $(STAMP): pyproject.toml
 
 setup: system-deps $(STAMP)
 
+# tests/sb3 runs in its own process: after it, gymnasium's OffScreenViewer (used by the wrapper tests'
+# InvertedPendulum) returned stale frames in the same process (a GL-context interplay under investigation).
 test: setup
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --ignore=tests/sb3
+	$(BIN)/python -m pytest tests/sb3
 
 test-fast: setup
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest -m "not slow" --ignore=tests/sb3
+	$(BIN)/python -m pytest -m "not slow" tests/sb3
 
 quickstart: setup
 	$(BIN)/spark-gym quickstart
