@@ -34,15 +34,18 @@ $(STAMP): pyproject.toml
 
 setup: system-deps $(STAMP)
 
-# tests/sb3 runs in its own process: after it, gymnasium's OffScreenViewer (used by the wrapper tests'
-# InvertedPendulum) returned stale frames in the same process (a GL-context interplay under investigation).
+# tests/wrappers and tests/sb3 run in their own pytest processes: after the demo, BC and SB3 tests in one process,
+# gymnasium's OffScreenViewer (the wrapper tests' InvertedPendulum) returned stale frames (a GL-context interplay
+# under investigation; spark-gym's own envs render through mujoco.Renderer and are unaffected).
 test: setup
-	$(BIN)/python -m pytest --ignore=tests/sb3
+	$(BIN)/python -m pytest --ignore=tests/sb3 --ignore=tests/wrappers
 	$(BIN)/python -m pytest tests/sb3
+	$(BIN)/python -m pytest tests/wrappers
 
 test-fast: setup
-	$(BIN)/python -m pytest -m "not slow" --ignore=tests/sb3
+	$(BIN)/python -m pytest -m "not slow" --ignore=tests/sb3 --ignore=tests/wrappers
 	$(BIN)/python -m pytest -m "not slow" tests/sb3
+	$(BIN)/python -m pytest -m "not slow" tests/wrappers
 
 quickstart: setup
 	$(BIN)/spark-gym quickstart
