@@ -16,8 +16,6 @@ from spark_gym.demos.storage import DemoMeta, library_versions, load_demos, read
 
 minari = pytest.importorskip("minari")
 pytestmark = pytest.mark.sim
-FIELDS = ("seed", "actions", "rewards", "states", "proprio", "successes", "sim_states", "model_state", "terminated")
-FIELDS += ("truncated", "score")
 
 
 def episodes(env_id: str, seeds: tuple[int, ...], steps: int = 5, **kwargs) -> list:
@@ -40,20 +38,7 @@ def meta_for(env_id: str, size: int, camera: str, suite: str) -> DemoMeta:
                     has_success=suite != "DeepMind Control", versions=library_versions())  # fmt: skip
 
 
-def assert_same_files(a_path, b_path) -> None:
-    assert read_meta(a_path) == read_meta(b_path)
-    for a, b in zip(load_demos(a_path), load_demos(b_path), strict=True):
-        for name in FIELDS:
-            x, y = getattr(a, name), getattr(b, name)
-            if isinstance(x, np.ndarray):
-                assert x.dtype == y.dtype and x.shape == y.shape, name
-            np.testing.assert_array_equal(x, y, err_msg=name)
-        assert a.pixels.keys() == b.pixels.keys()
-        for view in a.pixels:
-            np.testing.assert_array_equal(a.pixels[view], b.pixels[view])
-
-
-def test_export_then_import_is_lossless(tmp_path):
+def test_export_then_import_is_lossless(assert_same_episode, tmp_path):
     env_id = "SparkGym/Metaworld-reach-v0"
     recorded = episodes(env_id, (1, 2), image_size=32)
     path = write_demos(tmp_path / "d.hdf5", meta_for(env_id, 32, "top_cap2", "Meta-World"), recorded)
@@ -68,7 +53,9 @@ def test_export_then_import_is_lossless(tmp_path):
     np.testing.assert_array_equal(first.observations["pixels"], load_demos(path)[0].pixels[("top_cap2", 32)])
     assert first.infos["success"].shape == (6,) and first.infos["sim_state"].shape[0] == 6
     back = import_minari(dataset_id, tmp_path / "back.hdf5", root=tmp_path / "minari")
-    assert_same_files(path, back)
+    assert read_meta(path) == read_meta(back)
+    for a, b in zip(load_demos(path), load_demos(back), strict=True):
+        assert_same_episode(a, b)
     with pytest.raises(ValueError, match="already exists"):
         export_minari(path, root=tmp_path / "minari")
     with pytest.raises(ValueError, match=r"neither a folder nor a local Minari dataset id.*local ids: spark-gym/"):

@@ -66,32 +66,17 @@ def make_meta(**changes) -> DemoMeta:
     return meta
 
 
-FIELDS = ("seed", "actions", "rewards", "states", "proprio", "successes", "sim_states", "model_state", "terminated")
-FIELDS += ("truncated", "score")
-
-
-def assert_same(a: Episode, b: Episode) -> None:
-    for name in FIELDS:
-        x, y = getattr(a, name), getattr(b, name)
-        if isinstance(x, np.ndarray):
-            assert x.dtype == y.dtype and x.shape == y.shape, name
-        np.testing.assert_array_equal(x, y, err_msg=name)
-    assert a.pixels.keys() == b.pixels.keys()
-    for view in a.pixels:
-        np.testing.assert_array_equal(a.pixels[view], b.pixels[view])
-
-
 def digest(folder: Path) -> dict[str, str]:
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())}
 
 
-def test_round_trip_is_identical(tmp_path):
+def test_round_trip_is_identical(tmp_path, assert_same_episode):
     episodes = [make_episode(0), make_episode(1, T=3, proprio=0, pixels=False)]
     path = write_demos(tmp_path / "d.hdf5", make_meta(), episodes)
     back = load_demos(path)
     assert len(back) == 2
     for a, b in zip(episodes, back, strict=True):
-        assert_same(a, b)
+        assert_same_episode(a, b)
     assert back[1].proprio.shape == (4, 0) and back[0].success is True
     assert read_meta(path) == make_meta()
     with DemoFile(path) as demos:
