@@ -1,4 +1,5 @@
-"""The ``spark-gym`` command. Subcommands: ``encoders``, ``envs``, ``quickstart``, ``train``, ``demos``, ``bc``."""
+"""The ``spark-gym`` command. Subcommands: ``encoders``, ``envs``, ``quickstart``, ``features``, ``probe``, ``train``,
+``demos``, ``bc``."""
 
 from __future__ import annotations
 
@@ -64,10 +65,46 @@ def list_envs(cmd: EnvsCommand) -> None:
     Console(width=160).print(table)
 
 
+@dataclass
+class ProbeCommand:
+    """Ridge R^2 from CLS features to the true state on held-out demo episodes, per encoder."""
+
+    demos: tuple[str, ...]
+    """Demo files (``spark-gym demos collect``)."""
+    encoders: tuple[str, ...] = ("vit-mini-random",)
+    """Encoders to compare: presets, ``hf:<id>`` or saved directories (e.g. a post-training run's ``encoder/``)."""
+    camera: str | None = None
+    """View (default: each file's camera)."""
+    size: int | None = None
+    """Frame side, pixels (default: each file's image size)."""
+    holdout: float = 0.2
+    """Share of each file's episodes held out for scoring."""
+    out: str | None = None
+    """Also write the results as JSON here."""
+
+
+def run_probe(cmd: ProbeCommand) -> None:
+    import json
+    from pathlib import Path
+
+    from .probe import print_probe_table, probe_demos
+
+    results = []
+    for demos in cmd.demos:
+        results += probe_demos(demos, list(cmd.encoders), camera=cmd.camera, image_size=cmd.size, holdout=cmd.holdout)
+    print_probe_table(results)
+    if cmd.out:
+        Path(cmd.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(cmd.out).write_text(json.dumps([r.to_dict() for r in results], indent=1))
+        print(f"wrote {cmd.out}")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``spark-gym`` console script."""
     import tyro
 
+    from .features_demo import FeaturesConfig
+    from .features_demo import run as run_features
     from .quickstart import QuickstartConfig, run
 
     args = sys.argv[1:] if argv is None else argv
@@ -87,7 +124,13 @@ def main(argv: list[str] | None = None) -> None:
         bc_main(args[1:])
         return
     command = tyro.extras.subcommand_cli_from_dict(
-        {"encoders": EncodersCommand, "envs": EnvsCommand, "quickstart": QuickstartConfig},
+        {
+            "encoders": EncodersCommand,
+            "envs": EnvsCommand,
+            "quickstart": QuickstartConfig,
+            "features": FeaturesConfig,
+            "probe": ProbeCommand,
+        },
         args=args,
         prog="spark-gym",
         description="Vision foundation models as compact features for robot control. "
@@ -98,6 +141,13 @@ def main(argv: list[str] | None = None) -> None:
         list_presets(command)
     elif isinstance(command, EnvsCommand):
         list_envs(command)
+    elif isinstance(command, FeaturesConfig):
+        run_features(command)
+    elif isinstance(command, ProbeCommand):
+        try:
+            run_probe(command)
+        except (ValueError, FileNotFoundError) as exc:
+            raise SystemExit(f"spark-gym probe: {exc}") from None
     else:
         run(command)
 

@@ -1,127 +1,83 @@
-"""``spark-gym quickstart``: the smallest end-to-end run, offline.
+"""``spark-gym quickstart``: the main job end to end, offline, on this machine's CPU.
 
-A registered pixel task (Meta-World assembly, CortexBench's camera) renders frames, a seeded
-random-weight ViT-Ti/16 turns them into compact features (single env and a batched vector env), and
-the run prints a table and writes ``summary.json`` and ``features.npz``. The features come from
-random weights: they show the plumbing and its speed, not what a pretrained or SPARK-trained
-encoder would give.
+Scripted expert demos of one Meta-World task (their frames are also the rollout video), SPARK post-training of a
+small embedded encoder on that video, then behaviour cloning on the frozen features of the baseline encoder and of
+the SPARK-adapted one, with the same demos and seeds, and the probe of each against the true state. Prints the
+comparison table and writes ``results.json``, ``tables.md`` and ``bars.png``.
+
+The default encoder has random weights (nothing can be downloaded here): the numbers show the pipeline working and
+what post-training does to a random ViT on this task, not what SPARK does to a pretrained foundation model. Real
+runs: ``--encoder clip-b16`` (or dinov2-b14, siglip-b16, theia-b16) with weights downloaded from the Hub, and
+``benchmarks/paper.py --profile paper``.
 """
 
 from __future__ import annotations
 
-import json
-import time
-from dataclasses import asdict, dataclass
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
-
-import numpy as np
 
 
 @dataclass
 class QuickstartConfig:
-    """Wrap a registered pixel task with an encoder and print its features (offline, seconds)."""
+    """Demos -> SPARK post-training -> BC with the baseline vs the SPARK encoder (about 10 minutes on 2 CPU cores)."""
 
-    env_id: str = "SparkGym/Metaworld-assembly-v0"
-    """A registered ``SparkGym/*`` id (``spark-gym envs`` lists them)."""
-    encoder: str = "vit-tiny-random"
-    """Encoder spec: a preset, ``hf:<id>`` or a saved directory."""
-    image_size: int = 224
-    """Rendered frame side, pixels."""
-    steps: int = 30
-    """Steps per run (single env, then vector env)."""
-    num_envs: int = 4
-    """Sub-envs of the vector run (0 skips it)."""
-    frame_stack: int = 3
-    """Frames fused per observation."""
-    fusion: str = "flare"
-    """``concat`` or ``flare``."""
-    dtype: str = "float32"
-    """``float32`` or ``bfloat16``."""
-    seed: int = 0
+    task: str = "SparkGym/Metaworld-drawer-open-v0"
+    """A registered task with a scripted expert (``spark-gym envs --paper-only``)."""
+    encoder: str = "vit-mini-random"
+    """The encoder to start from: a preset, ``hf:<id>`` or a saved directory."""
+    seeds: tuple[int, ...] = (100, 200)
+    """BC training seeds (the same for both encoders)."""
+    demos: int = 25
+    """Expert demos (CortexBench: 25)."""
+    post_steps: int = 300
+    """SPARK post-training steps (32 pairs each)."""
+    epochs: int = 100
+    """BC epochs (CortexBench: 100)."""
+    eval_every: int = 50
+    """Epochs between online evaluations (CortexBench: 5; fewer here to fit the CPU budget)."""
+    eval_episodes: int = 10
+    """Episodes per evaluation (CortexBench: 25)."""
+    horizon: int = 200
+    """Evaluation episode length, env steps (Meta-World's own: 500; the scripted experts succeed by step ~90, and
+    rendering every step is most of the CPU time)."""
     out_dir: str = "runs/quickstart"
-    """Where ``summary.json`` and ``features.npz`` go."""
-
-
-def _rollout(env: Any, steps: int, seed: int) -> tuple[np.ndarray, float]:
-    obs, _ = env.reset(seed=seed)
-    env.action_space.seed(seed)
-    observations = [obs]
-    start = time.perf_counter()
-    for _ in range(steps):
-        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
-        observations.append(obs)
-        # Vector envs reset themselves; a single env needs it done here.
-        if not hasattr(env, "num_envs") and (terminated or truncated):
-            env.reset()
-    elapsed = time.perf_counter() - start
-    return np.asarray(observations), elapsed
+    """Where everything goes; a rerun reuses the demos, the post-trained encoder and finished BC runs."""
 
 
 def run(cfg: QuickstartConfig) -> dict[str, Any]:
-    """Run the quickstart and return its summary (also written to ``out_dir/summary.json``)."""
-    import gymnasium as gym
+    """Run the quickstart and return the study record (also in ``out_dir/results.json``)."""
     from rich.console import Console
-    from rich.table import Table
+    from rich.panel import Panel
 
-    from .wrappers import SparkObservationWrapper, SparkVectorObservationWrapper
+    from .study import PostTraining, StudyConfig, run_study
 
-    console = Console(width=max(Console().width, 130))
-    out = Path(cfg.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    options = dict(encoder=cfg.encoder, frame_stack=cfg.frame_stack, fusion=cfg.fusion, dtype=cfg.dtype)
-    rows: list[dict[str, Any]] = []
-    arrays: dict[str, np.ndarray] = {}
-
-    env = SparkObservationWrapper(gym.make(cfg.env_id, image_size=cfg.image_size), **options)
-    try:
-        console.print(
-            f"[bold]{cfg.env_id}[/] -> [bold]{cfg.encoder}[/] ({env.encoder.embed_dim}-d CLS, "
-            f"{cfg.frame_stack} frames, {cfg.fusion}); observation space {env.observation_space}"
+    random_weights = cfg.encoder.endswith("-random")
+    Console().print(
+        Panel(
+            f"encoder [bold]{cfg.encoder}[/]"
+            + (" (random weights, embedded: nothing is downloaded)" if random_weights else "")
+            + f" on [bold]{cfg.task}[/], BC seeds {list(cfg.seeds)}.\n"
+            "Real runs use --encoder clip-b16 / dinov2-b14 / siglip-b16 with weights downloaded from the Hub"
+            + (
+                ", so read these numbers as the pipeline working, not as SPARK's effect on a foundation model."
+                if random_weights
+                else "."
+            ),
+            title="spark-gym quickstart: baseline vs SPARK",
         )
-        feats, seconds = _rollout(env, cfg.steps, cfg.seed)
-    finally:
-        env.close()
-    arrays["single"] = feats
-    rows.append(_row("single env", 1, feats, cfg.steps, seconds))
-
-    if cfg.num_envs > 0:
-        envs = gym.make_vec(cfg.env_id, num_envs=cfg.num_envs, vectorization_mode="sync", image_size=cfg.image_size)
-        envs = SparkVectorObservationWrapper(envs, **options)
-        try:
-            feats, seconds = _rollout(envs, cfg.steps, cfg.seed)
-        finally:
-            envs.close()
-        arrays["vector"] = feats
-        rows.append(_row(f"vector x{cfg.num_envs}", cfg.num_envs, feats, cfg.steps, seconds))
-
-    table = Table(title="spark-gym quickstart (random-weight encoder: plumbing and speed, not quality)")
-    for column in ("run", "obs shape", "env steps/s", "feature mean", "feature std", "last obs, 5 values"):
-        table.add_column(column)
-    for row in rows:
-        table.add_row(
-            row["run"],
-            str(tuple(row["obs_shape"])),
-            f"{row['env_steps_per_s']:.1f}",
-            f"{row['feature_mean']:+.3f}",
-            f"{row['feature_std']:.3f}",
-            " ".join(f"{v:+.2f}" for v in row["last_values"]),
-        )
-    console.print(table)
-    summary = {"config": asdict(cfg), "runs": rows}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    np.savez_compressed(out / "features.npz", **arrays)
-    console.print(f"wrote {out / 'summary.json'} and {out / 'features.npz'}")
-    return summary
-
-
-def _row(name: str, num_envs: int, feats: np.ndarray, steps: int, seconds: float) -> dict[str, Any]:
-    last = feats.reshape(-1, feats.shape[-1])
-    return {
-        "run": name,
-        "obs_shape": list(feats.shape[1:]),
-        "env_steps_per_s": num_envs * steps / seconds,
-        "feature_mean": float(last.mean()),
-        "feature_std": float(last.std()),
-        "last_values": [float(v) for v in last[-1, -5:]],
-    }
+    )
+    study = StudyConfig(
+        tasks=(cfg.task,),
+        encoder=cfg.encoder,
+        conditions=("baseline", "spark"),
+        preset="cortexbench-metaworld" if "Metaworld" in cfg.task else "paper",
+        seeds=cfg.seeds,
+        demos=cfg.demos,
+        epochs=cfg.epochs,
+        eval_every=cfg.eval_every,
+        eval_episodes=cfg.eval_episodes,
+        horizon=cfg.horizon,
+        post=PostTraining(steps=cfg.post_steps),
+        out_dir=cfg.out_dir,
+    )
+    return run_study(study)

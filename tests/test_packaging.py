@@ -70,12 +70,12 @@ def test_cli_lists_every_preset():
 
 
 @pytest.mark.sim
-def test_cli_quickstart_writes_results(tmp_path):
+def test_cli_features_writes_results(tmp_path):
     cmd = [
         sys.executable,
         "-m",
         "spark_gym.cli",
-        "quickstart",
+        "features",
         "--encoder",
         "vit-micro-random",
         "--image-size",

@@ -115,7 +115,9 @@ def cached_features(
     from spark_gym.wrappers.encoding import FrameEncoder
 
     folder = Path(cache_dir) if cache_dir is not None else DEFAULT_CACHE
-    key = cache_key(encoder_fingerprint(encoder), file_fingerprint(demo_path), camera, image_size, dtype)
+    # The episode count is part of the key: runs that use the first n episodes of one file get their own entry.
+    demos_key = f"{file_fingerprint(demo_path)}/{len(episodes)}"
+    key = cache_key(encoder_fingerprint(encoder), demos_key, camera, image_size, dtype)
     path = folder / f"{key}.npz"
     lengths = [ep.length + 1 for ep in episodes]
     if path.exists():

@@ -241,6 +241,15 @@ _PRESETS: list[EncoderPreset] = [
     ),
     # Test-sized: milliseconds per forward.
     EncoderPreset(
+        "vit-mini-random",
+        "vit",
+        128,
+        8,
+        _imagenet_pre(64, None),
+        config=_vit_config(128, 4, 4, 64, 8),
+        description="CPU-sized ViT (D=128, 4 blocks, patch 8, 64 px), random weights: the quickstart's default",
+    ),
+    EncoderPreset(
         "vit-micro-random",
         "vit",
         64,

@@ -134,3 +134,57 @@ def test_bc_speed(tmp_path):
     assert row["protocol_ratio"] == pytest.approx(
         row["protocol_encoded_s"] / (row["caching_s"] + row["protocol_steps"] * row["cached_step_ms"] / 1e3), rel=1e-6
     )
+
+
+def test_gpu_wrapper_script_runs_on_a_cpu(tmp_path):
+    out = tmp_path / "w.json"
+    run(
+        "gpu/wrapper_throughput.py", "--device", "cpu", "--encoder", "vit-micro-random", "--num-envs", "2",
+        "--image-size", "32", "--steps", "2", "--mode", "sync", "--dtypes", "float32", "--out", str(out),
+    )  # fmt: skip
+    (row,) = json.loads(out.read_text())["results"]
+    assert row["num_envs"] == 2 and row["encoder_ms"] > 0 and row["env_step_ms"] > 0
+    assert row["ratio"] == pytest.approx(row["wrapped_step_ms"] / (row["env_step_ms"] + row["encoder_ms"]), rel=1e-6)
+
+
+def test_gpu_post_train_script_runs_on_a_cpu(tmp_path):
+    out = tmp_path / "p.json"
+    run(
+        "gpu/post_train.py", "--device", "cpu", "--encoder", "vit-micro-random", "--size", "32", "--batch", "8",
+        "--steps", "2", "--workers", "0", "--precision", "fp32", "--clips", "2", "--out", str(out),
+    )  # fmt: skip
+    (row,) = json.loads(out.read_text())["results"]
+    assert row["steps"] == 2 and row["pairs_per_s_overall"] > 0 and row["loss_first"] > 0
+
+
+def test_run_all_summarises_the_committed_results(tmp_path):
+    out = tmp_path / "summary.md"
+    run("run_all.py", "--no-run", "--out", str(out))
+    text = out.read_text()
+    summary = json.loads(out.with_suffix(".json").read_text())
+    names = {c["benchmark"] for c in summary["checks"]}
+    assert names == {"wrapper_overhead", "envs_render", "bc_speed", "trainer_throughput"}
+    targets = [c for c in summary["checks"] if c["ok"] is not None]
+    assert f"{sum(c['ok'] for c in targets)} of {len(targets)} targets met" in text
+    bc = json.loads((ROOT / "benchmarks" / "results" / "bc_speed.json").read_text())["results"][0]
+    assert any(c["value"] == bc["step_ratio"] and c["target"] == ">= 20" for c in summary["checks"])
+
+
+def test_paper_publish_writes_tables_json_and_plots(tmp_path, monkeypatch):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import paper
+
+    monkeypatch.setattr(paper, "RESULTS", tmp_path)
+    runs = [{"suite": "Meta-World", "env_id": "SparkGym/Metaworld-hammer-v0", "condition": c, "seed": s,
+             "metric": "success_last", "best": b, "final": b} for c, b in (("baseline", 0.2), ("spark", 0.4))
+            for s in (1, 2)]  # fmt: skip
+    config = {"encoder": "vit-mini-random", "seeds": [1, 2], "demos": 25, "post": {"steps": 3, "batch_size": 8}}
+    meta = {"config": config, "machine": {"cpus": 2, "torch_threads": 1}, "seconds": 12.0}
+    paper.publish("cpu-quick", [{"meta": meta, "runs": runs, "probe": []}])
+    text = (tmp_path / "paper_cpu_quick.md").read_text()
+    assert (
+        "| gain (spark) | + 20.0 | + 20.0 |" in text
+        and "![vit-mini-random](paper_cpu_quick_vit-mini-random.png)" in text
+    )
+    assert (tmp_path / "paper_cpu_quick_vit-mini-random.png").stat().st_size > 1000
+    assert json.loads((tmp_path / "paper_cpu_quick.json").read_text())[0]["runs"] == runs

@@ -1,0 +1,151 @@
+"""The paper's tables: tasks x encoders x {baseline, SPARK, the Table 6 objectives} x seeds.
+
+For each encoder, one study (``spark_gym.study``): expert demos per task, one post-training run per objective,
+behaviour cloning on the frozen features per (objective, task, seed) and the ridge probe of the true state. Writes
+per-suite tables in the paper's format (success per task, average, gain over the baseline) as markdown and JSON,
+and bar plots, to ``benchmarks/results/paper_<profile>.{json,md}`` and ``paper_<profile>_<encoder>.png``.
+
+Profiles:
+- ``cpu-quick`` (this 2-core CPU, about an hour): the 5 Meta-World paper tasks, ``vit-mini-random`` (random weights:
+  nothing is downloaded), baseline vs SPARK vs MAE post-trained on the tasks' own demo frames, 3 BC seeds, 100
+  epochs with 2 online evaluations of 10 episodes (CortexBench: every 5 epochs, 25 episodes).
+- ``paper`` (GPUs, Hub weights, Kinetics-400 on disk: pass ``--post-data /data/kinetics400/train``): the 15 tasks,
+  clip-b16, dinov2-b14 and siglip-b16, the paper's BC protocols and seeds, post-training at batch 1536 in bf16.
+
+Run: ``python benchmarks/paper.py --profile cpu-quick`` (a rerun continues where it stopped).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+from spark_gym.study import PostTraining, StudyConfig, run_study
+from spark_gym.study.tables import bar_plot, results_markdown
+
+RESULTS = Path(__file__).parent / "results"
+METAWORLD = tuple(
+    f"SparkGym/Metaworld-{t}-v0" for t in ("assembly", "bin-picking", "button-press-topdown", "drawer-open", "hammer")
+)
+KITCHEN = tuple(f"SparkGym/Kitchen-{t}-v0" for t in ("knob1-on", "light-on", "sdoor-open", "ldoor-open", "micro-open"))
+DMC = tuple(
+    f"SparkGym/DMC-{t}-v0" for t in ("walker-stand", "walker-walk", "reacher-easy", "cheetah-run", "finger-spin")
+)
+
+
+@dataclass
+class Args:
+    profile: Literal["cpu-quick", "paper"] = "cpu-quick"
+    """``cpu-quick``: this CPU, small random encoder, 5 Meta-World tasks; ``paper``: GPUs and real encoders."""
+    encoders: tuple[str, ...] | None = None
+    """Override the profile's encoders."""
+    tasks: tuple[str, ...] | None = None
+    """Override the profile's tasks."""
+    conditions: tuple[str, ...] | None = None
+    """Override the profile's conditions (baseline, spark, mae, siammae)."""
+    seeds: tuple[int, ...] | None = None
+    """Override the BC seeds."""
+    post_data: tuple[str, ...] = ()
+    """Post-training video (folders, list files, frame arrays); empty: the tasks' own demo frames."""
+    post_steps: int | None = None
+    """Override the post-training steps."""
+    out_dir: str | None = None
+    """Run folder (default ``runs/paper-<profile>``)."""
+    publish: bool = True
+    """Copy the tables, JSON and plots to benchmarks/results/."""
+
+
+def profile_config(profile: str, encoder: str, out_dir: Path) -> StudyConfig:
+    """The study one encoder runs under ``profile``."""
+    if profile == "cpu-quick":
+        return StudyConfig(
+            tasks=METAWORLD,
+            encoder=encoder,
+            conditions=("baseline", "spark", "mae"),
+            preset="cortexbench-metaworld",
+            seeds=(100, 200, 300),
+            epochs=100,
+            eval_every=50,
+            eval_episodes=10,
+            post=PostTraining(steps=400),
+            out_dir=str(out_dir / encoder),
+        )
+    if profile == "paper":
+        return StudyConfig(
+            tasks=METAWORLD + KITCHEN + DMC,
+            encoder=encoder,
+            conditions=("baseline", "spark", "mae", "siammae"),
+            preset="paper",
+            image_size=224,
+            # Section 4.2: AdamW, batch 1536, 224 px, 8-block 512-wide decoder; 50 Kinetics epochs x 4 repeats.
+            post=PostTraining(
+                steps=20_000,
+                batch_size=1536,
+                lr=1.5e-4,
+                warmup_steps=1000,
+                decoder_width=512,
+                decoder_depth=8,
+                decoder_heads=16,
+                device="cuda",
+                precision="bf16",
+            ),
+            num_envs=25,
+            out_dir=str(out_dir / encoder.replace("/", "_")),
+        )
+    raise ValueError(f"unknown profile {profile!r}")
+
+
+PROFILE_ENCODERS = {"cpu-quick": ("vit-mini-random",), "paper": ("clip-b16", "dinov2-b14", "siglip-b16")}
+
+
+def main(args: Args) -> list[dict]:
+    out_dir = Path(args.out_dir or f"runs/paper-{args.profile}")
+    records = []
+    for encoder in args.encoders or PROFILE_ENCODERS[args.profile]:
+        cfg = profile_config(args.profile, encoder, out_dir)
+        if args.tasks:
+            cfg = replace(cfg, tasks=args.tasks)
+        if args.conditions:
+            cfg = replace(cfg, conditions=args.conditions)
+        if args.seeds:
+            cfg = replace(cfg, seeds=args.seeds)
+        if args.post_data or args.post_steps:
+            cfg = replace(cfg, post=replace(cfg.post, data=args.post_data or cfg.post.data,
+                                            steps=args.post_steps or cfg.post.steps))  # fmt: skip
+        if args.profile == "paper" and not cfg.post.data:
+            raise SystemExit("the paper profile post-trains on Kinetics-400: pass --post-data <video folder>")
+        records.append(run_study(cfg))
+    if args.publish:
+        publish(args.profile, records)
+    return records
+
+
+def publish(profile: str, records: list[dict]) -> None:
+    """benchmarks/results/paper_<profile>.json (all records), .md (every encoder's tables), _<encoder>.png."""
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    stem = f"paper_{profile.replace('-', '_')}"
+    parts = [f"# Paper tables, profile `{profile}`\n"]
+    for record in records:
+        encoder = record["meta"]["config"]["encoder"]
+        cfg, machine = record["meta"]["config"], record["meta"]["machine"]
+        parts.append(
+            f"## {encoder}\n\nBC seeds {cfg['seeds']}, {cfg['demos'] or 'preset'} demos per task, "
+            f"post-training {cfg['post']['steps']} steps x {cfg['post']['batch_size']} pairs; "
+            f"{machine['cpus']} CPUs, torch threads {machine['torch_threads']}; "
+            f"wall {record['meta']['seconds']:.0f} s.\n"
+        )
+        parts.append(results_markdown(record))
+        plot = bar_plot(record, RESULTS / f"{stem}_{Path(encoder).name}.png")
+        if plot:
+            parts.append(f"![{encoder}]({plot.name})\n")
+    (RESULTS / f"{stem}.md").write_text("\n".join(parts))
+    (RESULTS / f"{stem}.json").write_text(json.dumps(records, indent=1))
+    print(f"wrote {RESULTS / stem}.md and .json")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

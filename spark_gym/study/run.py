@@ -1,0 +1,227 @@
+"""A study: does post-training make an encoder better for control, measured the paper's way?
+
+For each task: expert demos (states, with the evaluation view rendered in). For each post-training condition
+(``spark``, ``mae``, ``siammae``): one post-training run of the encoder on video (the tasks' own demo frames by
+default, or the video given in ``post.data``). Then, for every (condition, task) including the frozen
+``baseline``, behaviour cloning on the frozen features over the same demos and seeds, plus the ridge probe of the
+features against the true state. Results: ``results.json``, ``tables.md``, ``bars.png`` in ``out_dir``.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .steps import PostTraining, ensure_demos, post_train, task_file, write_clips
+from .tables import BASELINE, bar_plot, print_tables, results_markdown
+
+CONDITIONS = (BASELINE, "spark", "mae", "siammae")
+"""``baseline``: the encoder as given, frozen; the others: post-trained with that objective, then frozen."""
+
+
+@dataclass
+class StudyConfig:
+    """Tasks x conditions x seeds: post-training, behaviour cloning and the probe (see the module docstring)."""
+
+    tasks: tuple[str, ...] = ("SparkGym/Metaworld-drawer-open-v0",)
+    """Registered env ids (``spark-gym envs --paper-only``)."""
+    encoder: str = "vit-mini-random"
+    """The encoder every condition starts from: a preset, ``hf:<id>`` or a saved directory."""
+    conditions: tuple[str, ...] = (BASELINE, "spark")
+    """Any of ``baseline``, ``spark``, ``mae``, ``siammae``."""
+    preset: str = "paper"
+    """BC protocol per task's suite: ``paper``, or ``cortexbench-metaworld`` / ``cortexbench-dmc`` / ``r3m-kitchen``
+    (applied to every task)."""
+    seeds: tuple[int, ...] | None = None
+    """BC training seeds (default: the preset's)."""
+    demos: int | None = None
+    """Demos per task (default: the preset's: 25 Meta-World and Kitchen, 100 DMC)."""
+    epochs: int | None = None
+    """BC epochs (CortexBench presets; default: the preset's)."""
+    steps: int | None = None
+    """BC steps (R3M preset; default: the preset's)."""
+    eval_every: int | None = None
+    """Epochs (or steps) between online evaluations (default: the preset's)."""
+    eval_episodes: int | None = None
+    """Episodes per online evaluation (default: the preset's)."""
+    horizon: int | None = None
+    """Evaluation episode length (default: each env's own)."""
+    image_size: int | None = None
+    """Rendered frame side for demos and evaluation (default: the encoder's input size)."""
+    demo_noise: float = 0.1
+    """Expert action noise of the demos (std, action units)."""
+    post: PostTraining = field(default_factory=PostTraining)
+    """Post-training of every non-baseline condition."""
+    probe: bool = True
+    """Also fit the ridge probe (features -> true state) per condition and task."""
+    num_envs: int = 10
+    """Envs per BC evaluation batch (one batched encoder forward per step)."""
+    workers: int | None = None
+    """Processes for demo collection and rendering (default: one per core)."""
+    out_dir: str = "runs/study"
+    """Where demos, clips, encoders, BC runs and the results go; a rerun reuses what is there."""
+    progress: bool = True
+    """Progress bars."""
+
+    def check(self) -> None:
+        """Raise ``ValueError`` naming the field and the fix."""
+        import gymnasium as gym
+
+        import spark_gym  # noqa: F401  (registers the ids)
+
+        if not self.tasks:
+            raise ValueError(
+                "StudyConfig.tasks is empty; name at least one task, e.g. SparkGym/Metaworld-drawer-open-v0"
+            )
+        for task in self.tasks:
+            if task not in gym.registry:
+                raise ValueError(f"StudyConfig.tasks: {task!r} is not a registered id; list them with spark-gym envs")
+        unknown = [c for c in self.conditions if c not in CONDITIONS]
+        if unknown or not self.conditions:
+            raise ValueError(f"StudyConfig.conditions={self.conditions!r}: use some of {CONDITIONS}")
+        if len(set(self.conditions)) != len(self.conditions):
+            raise ValueError(f"StudyConfig.conditions={self.conditions!r} repeats a condition")
+
+
+def _suite(env_id: str) -> str:
+    from spark_gym.envs.registration import ENV_TABLE
+
+    for row in ENV_TABLE:
+        if row.env_id == env_id:
+            return row.suite
+    raise ValueError(f"{env_id!r} is not in spark-gym's env table")
+
+
+def protocol_for(cfg: StudyConfig, env_id: str, image_size: int) -> Any:
+    """The BC protocol of ``env_id``'s suite under ``cfg.preset`` with the study's overrides."""
+    from spark_gym.bc import preset
+
+    suite = _suite(env_id)
+    base = preset(cfg.preset, suite) if cfg.preset == "paper" else preset(cfg.preset)
+    overrides: dict[str, Any] = {"image_size": image_size}
+    for name in ("seeds", "demos", "eval_every", "eval_episodes", "horizon"):
+        if getattr(cfg, name) is not None:
+            overrides[name] = getattr(cfg, name)
+    if cfg.epochs is not None:
+        overrides.update(epochs=cfg.epochs, steps=None)
+    if cfg.steps is not None:
+        overrides.update(steps=cfg.steps, epochs=None)
+    return base.replace(**overrides)
+
+
+def _machine() -> dict[str, Any]:
+    import os
+
+    import torch
+
+    from spark_gym.demos.records import library_versions
+
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor(),
+        "cpus": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+        "versions": library_versions(),
+    }
+
+
+def run_study(cfg: StudyConfig) -> dict[str, Any]:
+    """Run (or continue) the study; return the results record (also written to ``out_dir/results.json``)."""
+    from rich.console import Console
+
+    from spark_gym.bc import run_bc
+    from spark_gym.encoders import load_encoder
+    from spark_gym.probe import probe_demos
+
+    cfg.check()
+    console = Console()
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    timings: dict[str, float] = {}
+    base_encoder = load_encoder(cfg.encoder)
+    image_size = cfg.image_size or base_encoder.image_size
+
+    tick = time.perf_counter()
+    demo_paths = {}
+    for task in cfg.tasks:
+        episodes = protocol_for(cfg, task, image_size).demos
+        console.print(f"[bold]demos[/] {task}: {episodes} expert demos (noise {cfg.demo_noise}), {image_size} px")
+        demo_paths[task] = ensure_demos(task, out / "demos", episodes=episodes, image_size=image_size,
+                                        noise=cfg.demo_noise, workers=cfg.workers, progress=cfg.progress)  # fmt: skip
+    timings["demos_s"] = time.perf_counter() - tick
+
+    encoders: dict[str, str] = {BASELINE: cfg.encoder}
+    histories: dict[str, list[dict[str, Any]]] = {}
+    trained = [c for c in cfg.conditions if c != BASELINE]
+    if trained:
+        tick = time.perf_counter()
+        data = list(cfg.post.data) or [
+            str(write_clips(list(demo_paths.values()), out / "clips", image_size=image_size))
+        ]
+        timings["clips_s"] = time.perf_counter() - tick
+        for condition in trained:
+            tick = time.perf_counter()
+            console.print(f"[bold]post-training[/] {cfg.encoder} with {condition}: {cfg.post.steps} steps x "
+                          f"{cfg.post.batch_size} pairs on {data}")  # fmt: skip
+            encoder_dir, history = post_train(cfg.encoder, condition, data, out / "encoders" / condition, cfg.post,
+                                              image_size=image_size, progress=cfg.progress)  # fmt: skip
+            encoders[condition] = str(encoder_dir)
+            histories[condition] = history
+            timings[f"post_train_{condition}_s"] = time.perf_counter() - tick
+
+    runs: list[dict[str, Any]] = []
+    probe: list[dict[str, Any]] = []
+    cache = out / "cache"
+    for condition in cfg.conditions:
+        encoder = load_encoder(encoders[condition])
+        for task in cfg.tasks:
+            tick = time.perf_counter()
+            protocol = protocol_for(cfg, task, image_size)
+            result = _bc(run_bc, demo_paths[task], protocol, encoder, out / "bc" / condition / task_file(task),
+                         cache, cfg)  # fmt: skip
+            timings[f"bc_{condition}_{task_file(task)}_s"] = time.perf_counter() - tick
+            for seed in result["seeds"]:
+                runs.append({"suite": _suite(task), "env_id": task, "condition": condition, "seed": seed["seed"],
+                             "metric": result["metric"], "best": seed["best"], "final": seed["final"],
+                             "curve": seed["curve"]})  # fmt: skip
+            if cfg.probe:
+                (res,) = probe_demos(demo_paths[task], [encoder], image_size=image_size, cache_dir=cache)
+                probe.append({"condition": condition, **res.to_dict(), "encoder": encoders[condition]})
+
+    record = {
+        "meta": {
+            "config": asdict(cfg),
+            "encoders": encoders,
+            "post_training_history": {c: h[-1:] for c, h in histories.items()},
+            "machine": _machine(),
+            "timings_s": {k: round(v, 1) for k, v in timings.items()},
+            "seconds": round(time.perf_counter() - started, 1),
+        },
+        "runs": runs,
+        "probe": probe,
+    }
+    (out / "results.json").write_text(json.dumps(record, indent=1))
+    (out / "tables.md").write_text(results_markdown(record))
+    plot = bar_plot(record, out / "bars.png")
+    print_tables(record, title=f"{cfg.encoder}: baseline vs post-trained (best over training)")
+    console.print(f"wrote {out / 'results.json'}, {out / 'tables.md'}" + (f", {plot}" if plot else ""))
+    return record
+
+
+def _bc(run_bc: Any, demos: Path, protocol: Any, encoder: Any, folder: Path, cache: Path, cfg: StudyConfig) -> dict:
+    """One BC run, or its results.json when a finished run with the same protocol and encoder is there."""
+    done = folder / "results.json"
+    if done.exists():
+        previous = json.loads(done.read_text())
+        if previous.get("protocol") == json.loads(json.dumps(asdict(protocol))) and previous.get("encoder") == str(
+            encoder.source
+        ):
+            return previous
+    result = run_bc(demos, protocol, encoder=encoder, out_dir=folder, num_envs=cfg.num_envs, cache_dir=cache,
+                    progress=cfg.progress)  # fmt: skip
+    return result.to_dict()

@@ -1,0 +1,147 @@
+"""The steps of a study, each reusing what an earlier (interrupted) run left: demos, training clips, post-training.
+
+Every step writes atomically (demo files and clips are renamed into place, the trainer checkpoints and resumes), so
+a study that is stopped and rerun continues where it was.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CLIP_FPS = 30.0
+"""Frame rate recorded for rollout clips: one env step is one frame, so the trainer's offsets (4-96 frames at 30
+fps) are 4-96 env steps."""
+
+
+def task_file(env_id: str) -> str:
+    """``SparkGym/Metaworld-drawer-open-v0`` -> ``Metaworld-drawer-open-v0``."""
+    return env_id.split("/", 1)[-1]
+
+
+def ensure_demos(
+    env_id: str,
+    folder: str | os.PathLike,
+    *,
+    episodes: int,
+    image_size: int,
+    camera: str | None = None,
+    noise: float = 0.1,
+    seed: int = 0,
+    workers: int | None = None,
+    progress: bool = True,
+) -> Path:
+    """A demo file of ``episodes`` expert demos of ``env_id`` with the view (camera, image_size) rendered in.
+
+    Reuses ``<folder>/<task>.hdf5`` when it holds at least ``episodes`` demos; renders the view when missing.
+    """
+    from spark_gym.demos import collect_demos
+    from spark_gym.demos.render import render_demos
+    from spark_gym.demos.storage import DemoFile
+
+    path = Path(folder) / f"{task_file(env_id)}.hdf5"
+    if path.exists():
+        with DemoFile(path) as demos:
+            enough = len(demos) >= episodes
+        if not enough:
+            path.unlink()
+    if not path.exists():
+        collect_demos(env_id, episodes=episodes, out=path, seed=seed, noise=noise, image_size=image_size,
+                      camera=camera, workers=workers, progress=progress)  # fmt: skip
+    with DemoFile(path) as demos:
+        view = (camera or demos.meta.env_kwargs.get("camera"), image_size)
+        stored = view in demos.views
+    if not stored:
+        render_demos(path, camera=view[0], size=image_size, workers=workers, progress=progress)
+    return path
+
+
+def write_clips(demo_paths: Sequence[str | os.PathLike], out: str | os.PathLike, *, image_size: int,
+                camera: str | None = None) -> Path:  # fmt: skip
+    """One ``.npz`` clip per demo episode (uint8 (T+1, S, S, 3) under ``frames``, ``fps``) in ``out``: the video a
+    post-training run reads. Existing clips are kept."""
+    from spark_gym.demos.storage import DemoFile
+
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    for demo_path in demo_paths:
+        with DemoFile(demo_path) as demos:
+            view = (camera or demos.meta.env_kwargs.get("camera"), image_size)
+            if view not in demos.views:
+                raise ValueError(f"{str(demo_path)!r} stores no frames for view {view}; render them first")
+            name = task_file(demos.meta.env_id)
+            for i in range(len(demos)):
+                target = folder / f"{name}-{i:03d}.npz"
+                if target.exists():
+                    continue
+                frames = demos.episode(i, pixels=[view]).pixels[view]
+                staging = folder / f".{target.stem}.{os.getpid()}.tmp.npz"
+                np.savez(staging, frames=frames, fps=np.float64(CLIP_FPS))
+                os.replace(staging, target)
+    return folder
+
+
+@dataclass
+class PostTraining:
+    """How every condition of a study post-trains its encoder (the objective is the condition).
+
+    Attributes:
+        steps: optimizer steps.
+        batch_size: pairs per step.
+        lr: base learning rate for 256 pairs (the run uses lr * batch_size / 256).
+        warmup_steps: linear warm-up.
+        decoder_width, decoder_depth, decoder_heads: the decoder (the paper: 512, 8, 16).
+        data: video for post-training; empty: the clips of the study's own demos (rollout video of the tasks).
+        device: ``cpu`` or ``cuda``.
+        precision: ``fp32`` or ``bf16``.
+    """
+
+    steps: int = 300
+    batch_size: int = 32
+    lr: float = 1.5e-3
+    warmup_steps: int = 30
+    decoder_width: int = 128
+    decoder_depth: int = 2
+    decoder_heads: int = 4
+    data: tuple[str, ...] = ()
+    device: str = "cpu"
+    precision: str = "fp32"
+
+
+def post_train(encoder: str, objective: str, data: Sequence[str], out: str | os.PathLike, cfg: PostTraining, *,
+               image_size: int, seed: int = 0, progress: bool = True) -> tuple[Path, list[dict[str, Any]]]:  # fmt: skip
+    """Post-train ``encoder`` with ``objective`` on ``data`` into ``out`` (resumes; a finished run is reused).
+
+    Returns:
+        (the adapted encoder's directory, the training history).
+    """
+    from spark_gym.trainer import SparkConfig, SparkLossConfig, train
+    from spark_gym.trainer.data import PairSampling
+
+    run = SparkConfig(
+        encoder=encoder,
+        objective=objective,
+        data=list(data),
+        out_dir=str(out),
+        sampling=PairSampling(image_size=image_size),
+        loss=SparkLossConfig(
+            decoder_width=cfg.decoder_width, decoder_depth=cfg.decoder_depth, decoder_heads=cfg.decoder_heads
+        ),
+        batch_size=cfg.batch_size,
+        steps=cfg.steps,
+        lr=cfg.lr,
+        warmup_steps=min(cfg.warmup_steps, cfg.steps - 1),
+        device=cfg.device,
+        precision=cfg.precision,
+        seed=seed,
+        save_every=max(50, cfg.steps // 4),
+        log_every=max(1, min(10, cfg.steps // 10)),
+        progress=progress,
+    )
+    result = train(run)
+    return result.encoder_dir, result.history

@@ -1,0 +1,96 @@
+"""A tiny study end to end on a real task, real demos, real post-training and real BC evaluation; a rerun reuses
+what the first left; the probe CLI on the same demos; bad study configurations."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import replace
+
+import pytest
+
+from spark_gym.study import PostTraining, StudyConfig, run_study
+
+pytestmark = [pytest.mark.sim, pytest.mark.slow]
+TASK = "SparkGym/Metaworld-reach-v0"
+
+
+def tiny(out_dir) -> StudyConfig:
+    return StudyConfig(
+        tasks=(TASK,),
+        encoder="vit-micro-random",
+        conditions=("baseline", "spark", "mae"),
+        preset="cortexbench-metaworld",
+        seeds=(1,),
+        demos=3,
+        epochs=2,
+        eval_every=1,
+        eval_episodes=2,
+        horizon=8,
+        post=PostTraining(steps=2, batch_size=8, warmup_steps=1, decoder_width=32, decoder_depth=1, decoder_heads=2),
+        num_envs=2,
+        workers=1,
+        out_dir=str(out_dir),
+        progress=False,
+    )
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    return out, run_study(tiny(out))
+
+
+def test_a_tiny_study_writes_results_tables_and_plot(study):
+    out, record = study
+    assert {p.name for p in out.iterdir()} >= {"results.json", "tables.md", "bars.png", "demos", "clips", "encoders"}
+    assert json.loads((out / "results.json").read_text())["runs"] == record["runs"]
+    assert [(r["condition"], r["seed"]) for r in record["runs"]] == [("baseline", 1), ("spark", 1), ("mae", 1)]
+    for run in record["runs"]:
+        assert 0.0 <= run["final"] <= run["best"] <= 1.0 and [c["epoch"] for c in run["curve"]] == [1, 2]
+    assert len(list((out / "clips").glob("*.npz"))) == 3  # one clip per demo episode
+    for condition in ("spark", "mae"):
+        assert (out / "encoders" / condition / "encoder" / "spark_encoder.json").exists()
+    assert [p["condition"] for p in record["probe"]] == ["baseline", "spark", "mae"]
+    assert all(p["test_frames"] == 501 for p in record["probe"])  # one of 3 episodes held out, 500 steps + reset
+    tables = (out / "tables.md").read_text()
+    assert "| gain (spark) |" in tables and "| gain (mae) |" in tables and "Representation probe" in tables
+    # The post-trained encoders really differ from the baseline: different features, different probe fits.
+    assert len({round(p["r2"], 9) for p in record["probe"]}) == 3
+
+
+def test_a_rerun_reuses_demos_encoders_and_finished_bc_runs(study):
+    out, record = study
+    stamps = {p: p.stat().st_mtime_ns for p in [*out.glob("bc/*/*/results.json"), *out.glob("demos/*.hdf5")]}
+    again = run_study(tiny(out))
+    assert again["runs"] == record["runs"]
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+
+
+def test_probe_cli_on_the_study_demos(study, tmp_path):
+    out, _ = study
+    (demos,) = out.glob("demos/*.hdf5")
+    target = tmp_path / "probe.json"
+    cmd = [sys.executable, "-m", "spark_gym.cli", "probe", "--demos", str(demos), "--encoders", "vit-micro-random",
+           str(out / "encoders" / "spark" / "encoder"), "--size", "32", "--out", str(target)]  # fmt: skip
+    env = {**os.environ, "SPARK_GYM_CACHE": str(tmp_path / "cache")}
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert done.returncode == 0, done.stderr
+    results = json.loads(target.read_text())
+    assert [r["encoder"] for r in results] == ["vit-micro-random", str(out / "encoders" / "spark" / "encoder")]
+    assert "R^2" in done.stdout
+    bad = subprocess.run([*cmd[:5], str(tmp_path / "missing.hdf5")], capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "spark-gym probe:" in bad.stderr and "no such file" in bad.stderr
+
+
+def test_bad_study_configurations(tmp_path):
+    with pytest.raises(ValueError, match="not a registered id"):
+        run_study(replace(tiny(tmp_path), tasks=("SparkGym/Metaworld-nope-v0",)))
+    with pytest.raises(ValueError, match="conditions"):
+        run_study(replace(tiny(tmp_path), conditions=("baseline", "simclr")))
+    with pytest.raises(ValueError, match="repeats"):
+        run_study(replace(tiny(tmp_path), conditions=("baseline", "baseline")))
+    with pytest.raises(ValueError, match="tasks is empty"):
+        run_study(replace(tiny(tmp_path), tasks=()))
