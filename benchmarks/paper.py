@@ -7,8 +7,10 @@ and bar plots, to ``benchmarks/results/paper_<profile>.{json,md}`` and ``paper_<
 
 Profiles:
 - ``cpu-quick`` (this 2-core CPU, about an hour): the 5 Meta-World paper tasks, ``vit-mini-random`` (random weights:
-  nothing is downloaded), baseline vs SPARK vs MAE post-trained on the tasks' own demo frames, 3 BC seeds, 100
-  epochs with 2 online evaluations of 10 episodes (CortexBench: every 5 epochs, 25 episodes).
+  nothing is downloaded), baseline vs SPARK vs MAE post-trained on the tasks' own demo frames, 3 BC seeds, 30
+  epochs with 2 online evaluations of 10 episodes of 200 steps (CortexBench: 100 epochs, evaluations every 5, 25
+  episodes of 500 steps; the scripted experts succeed by step 60-125, and rendering each step is most of the CPU
+  time).
 - ``paper`` (GPUs, Hub weights, Kinetics-400 on disk: pass ``--post-data /data/kinetics400/train``): the 15 tasks,
   clip-b16, dinov2-b14 and siglip-b16, the paper's BC protocols and seeds, post-training at batch 1536 in bf16.
 
@@ -68,9 +70,10 @@ def profile_config(profile: str, encoder: str, out_dir: Path) -> StudyConfig:
             conditions=("baseline", "spark", "mae"),
             preset="cortexbench-metaworld",
             seeds=(100, 200, 300),
-            epochs=100,
-            eval_every=50,
+            epochs=30,
+            eval_every=15,
             eval_episodes=10,
+            horizon=200,
             post=PostTraining(steps=400),
             out_dir=str(out_dir / encoder),
         )

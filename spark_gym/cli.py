@@ -144,10 +144,10 @@ def main(argv: list[str] | None = None) -> None:
     elif isinstance(command, FeaturesConfig):
         run_features(command)
     elif isinstance(command, ProbeCommand):
-        try:
+        from .errors import one_line_errors
+
+        with one_line_errors("spark-gym probe"):
             run_probe(command)
-        except (ValueError, FileNotFoundError) as exc:
-            raise SystemExit(f"spark-gym probe: {exc}") from None
     else:
         run(command)
 

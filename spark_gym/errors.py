@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 
 class DependencyNotInstalled(ImportError):
     """An optional dependency is missing; the message says which extra installs it."""
@@ -21,3 +24,22 @@ def require(module: str, extra: str) -> object:
         raise DependencyNotInstalled(
             f'{module!r} is not installed; it comes with the {extra!r} extra: pip install "spark-gym[{extra}]"'
         ) from exc
+
+
+USER_ERRORS: tuple[type[BaseException], ...] = (
+    ValueError,
+    TypeError,
+    FileNotFoundError,
+    DependencyNotInstalled,
+    EncoderLoadError,
+)
+"""What bad input raises: the CLI prints these as one line, not a traceback."""
+
+
+@contextmanager
+def one_line_errors(command: str, also: tuple[type[BaseException], ...] = ()) -> Iterator[None]:
+    """Turn :data:`USER_ERRORS` (and ``also``) into ``SystemExit("<command>: error: <message>")`` (status 1)."""
+    try:
+        yield
+    except USER_ERRORS + also as exc:
+        raise SystemExit(f"{command}: error: {exc}") from exc

@@ -31,10 +31,10 @@ class QuickstartConfig:
     """Expert demos (CortexBench: 25)."""
     post_steps: int = 300
     """SPARK post-training steps (32 pairs each)."""
-    epochs: int = 100
-    """BC epochs (CortexBench: 100)."""
-    eval_every: int = 50
-    """Epochs between online evaluations (CortexBench: 5; fewer here to fit the CPU budget)."""
+    epochs: int = 40
+    """BC epochs (CortexBench: 100; fewer here to fit the CPU budget)."""
+    eval_every: int = 20
+    """Epochs between online evaluations (CortexBench: 5)."""
     eval_episodes: int = 10
     """Episodes per evaluation (CortexBench: 25)."""
     horizon: int = 200

@@ -119,6 +119,9 @@ def test_wheel_installs_wrappers_as_a_subpackage(wheel):
     assert "spark_gym/encoders/loading.py" in names
     assert "spark_gym/envs/metaworld.py" in names and "spark_gym/trainer/train.py" in names
     assert "spark_gym/py.typed" in names
+    # Every subpackage of the tree is in the wheel (pyproject lists them by hand).
+    for init in sorted((ROOT / "spark_gym").rglob("__init__.py")):
+        assert str(init.relative_to(ROOT)) in names, f"{init.parent.name} missing from pyproject's packages"
     assert not [n for n in names if n.startswith(("wrappers/", "tests/", "benchmarks/"))]
     entry_points = next(n for n in names if n.endswith("entry_points.txt"))
     assert "spark-gym = spark_gym.cli:main" in zipfile.ZipFile(wheel).read(entry_points).decode()

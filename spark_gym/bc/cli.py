@@ -78,10 +78,8 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point of ``spark-gym bc``; bad input exits with a one-line error (status 1), no traceback."""
     import tyro
 
-    from spark_gym.errors import DependencyNotInstalled, EncoderLoadError
+    from spark_gym.errors import one_line_errors
 
     command = tyro.cli(BCCommand, args=sys.argv[1:] if argv is None else argv, prog="spark-gym bc")
-    try:
+    with one_line_errors("spark-gym bc"):
         run(command)
-    except (ValueError, TypeError, FileNotFoundError, DependencyNotInstalled, EncoderLoadError) as exc:
-        raise SystemExit(f"spark-gym bc: error: {exc}") from exc

@@ -123,12 +123,10 @@ def info(demos: str) -> None:
 
 def main(argv: list[str]) -> None:
     """Entry point of ``spark-gym demos``; bad input exits with a one-line error (status 1), no traceback."""
-    from ..errors import DependencyNotInstalled
+    from ..errors import one_line_errors
 
-    try:
+    with one_line_errors("spark-gym demos", also=(RuntimeError,)):
         run(argv)
-    except (ValueError, TypeError, FileNotFoundError, RuntimeError, DependencyNotInstalled) as exc:
-        raise SystemExit(f"spark-gym demos: error: {exc}") from exc
 
 
 def run(argv: list[str]) -> None:
