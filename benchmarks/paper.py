@@ -8,9 +8,9 @@ and bar plots, to ``benchmarks/results/paper_<profile>.{json,md}`` and ``paper_<
 Profiles:
 - ``cpu-quick`` (this 2-core CPU, about an hour): the 5 Meta-World paper tasks, ``vit-mini-random`` (random weights:
   nothing is downloaded), baseline vs SPARK vs MAE post-trained on the tasks' own demo frames, 3 BC seeds, 30
-  epochs with 2 online evaluations of 10 episodes of 200 steps (CortexBench: 100 epochs, evaluations every 5, 25
+  epochs and one evaluation at the end, 10 episodes of 200 steps (CortexBench: 100 epochs, evaluations every 5, 25
   episodes of 500 steps; the scripted experts succeed by step 60-125, and rendering each step is most of the CPU
-  time).
+  time), so best = final.
 - ``paper`` (GPUs, Hub weights, Kinetics-400 on disk: pass ``--post-data /data/kinetics400/train``): the 15 tasks,
   clip-b16, dinov2-b14 and siglip-b16, the paper's BC protocols and seeds, post-training at batch 1536 in bf16.
 
@@ -71,7 +71,7 @@ def profile_config(profile: str, encoder: str, out_dir: Path) -> StudyConfig:
             preset="cortexbench-metaworld",
             seeds=(100, 200, 300),
             epochs=30,
-            eval_every=15,
+            eval_every=30,
             eval_episodes=10,
             horizon=200,
             post=PostTraining(steps=400),
@@ -135,11 +135,18 @@ def publish(profile: str, records: list[dict]) -> None:
     for record in records:
         encoder = record["meta"]["config"]["encoder"]
         cfg, machine = record["meta"]["config"], record["meta"]["machine"]
+        demos = cfg["demos"] or "the preset's"
         parts.append(
-            f"## {encoder}\n\nBC seeds {cfg['seeds']}, {cfg['demos'] or 'preset'} demos per task, "
+            f"## {encoder}\n\nBC seeds {list(cfg['seeds'] or [])}, {demos} demos per task, "
             f"post-training {cfg['post']['steps']} steps x {cfg['post']['batch_size']} pairs; "
             f"{machine['cpus']} CPUs, torch threads {machine['torch_threads']}; "
-            f"wall {record['meta']['seconds']:.0f} s.\n"
+            f"wall {record['meta']['seconds']:.0f} s (this run; steps reused from an earlier run take ~0 s in "
+            "`timings_s`).\n\n"
+            "Versions: "
+            + ", ".join(f"{k} {v}" for k, v in machine.get("versions", {}).items())
+            + "; "
+            + machine["platform"]
+            + ".\n"
         )
         parts.append(results_markdown(record))
         plot = bar_plot(record, RESULTS / f"{stem}_{Path(encoder).name}.png")

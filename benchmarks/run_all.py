@@ -128,6 +128,22 @@ class Args:
     out: str = str(RESULTS / "summary.md")
 
 
+def when_written(path: Path) -> str:
+    """The commit date of ``path`` when it is committed unchanged (a clone's file times are checkout times), else
+    its modification time."""
+    try:
+        changed = subprocess.run(["git", "status", "--porcelain", "--", path.name], cwd=path.parent,
+                                 capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+        date = subprocess.run(["git", "log", "-1", "--format=%cd", "--date=format:%Y-%m-%d %H:%M", "--", path.name],
+                              cwd=path.parent, capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+        if date and not changed:
+            return f"{date} (committed)"
+    except (OSError, subprocess.CalledProcessError):
+        pass
+    stamp = datetime.fromtimestamp(path.stat().st_mtime, timezone.utc)
+    return stamp.strftime("%Y-%m-%d %H:%M UTC")
+
+
 def main(args: Args) -> list[Check]:
     unknown = sorted(set(args.only) - {b.name for b in BENCHMARKS})
     if unknown:
@@ -146,8 +162,7 @@ def main(args: Args) -> list[Check]:
     for bench in BENCHMARKS:
         if bench.json.exists():
             checks += bench.summarise(json.loads(bench.json.read_text()))
-            stamp = datetime.fromtimestamp(bench.json.stat().st_mtime, timezone.utc)
-            measured[bench.name] = stamp.strftime("%Y-%m-%d %H:%M UTC")
+            measured[bench.name] = when_written(bench.json)
     write_summary(checks, measured, timings, Path(args.out))
     return checks
 

@@ -124,6 +124,7 @@ def _machine() -> dict[str, Any]:
         "platform": platform.platform(),
         "processor": platform.processor(),
         "cpus": os.cpu_count(),
+        "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
         "versions": library_versions(),
     }

@@ -112,10 +112,16 @@ def _signed(value: float, metric: str) -> str:
     return f"{'+' if value >= 0 else '−'} {_fmt(abs(value), metric)}"
 
 
-def results_markdown(record: dict[str, Any], stats: Sequence[str] = STATS) -> str:
-    """Every suite's table for each statistic, then the probe table when the record has one."""
+def results_markdown(record: dict[str, Any], stats: Sequence[str] | None = None) -> str:
+    """Every suite's table for each statistic (default: best and final; best only when every run was evaluated
+    once, so that best = final), then the probe table when the record has one."""
     runs = record["runs"]
     parts = []
+    if stats is None:
+        single = all(len(r.get("curve", [None, None])) <= 1 for r in runs)
+        stats = ("best",) if single else STATS
+        if single:
+            parts.append("One online evaluation, at the end of training: best = final.")
     for stat in stats:
         for suite in ordered([r["suite"] for r in runs]):
             parts.append(suite_table(runs, suite, stat))

@@ -91,3 +91,10 @@ def test_load_results_rejects_other_files(record, tmp_path):
     bad.write_text(json.dumps({"benchmark": "bc_speed"}))
     with pytest.raises(ValueError, match="not a study results file"):
         load_results(bad)
+
+
+def test_a_single_evaluation_gives_one_table(record):
+    for run in record["runs"]:
+        run["curve"] = [{"epoch": 30, "success_last": run["best"]}]
+    text = results_markdown(record)
+    assert "best = final" in text and "final over training" not in text and text.count("**Meta-World**") == 1
