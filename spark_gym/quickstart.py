@@ -19,7 +19,7 @@ from typing import Any
 
 @dataclass
 class QuickstartConfig:
-    """Demos -> SPARK post-training -> BC with the baseline vs the SPARK encoder (about 10 minutes on 2 CPU cores)."""
+    """Demos -> SPARK post-training -> BC with the baseline vs the SPARK encoder (about 14 minutes on 2 CPU cores)."""
 
     task: str = "SparkGym/Metaworld-drawer-open-v0"
     """A registered task with a scripted expert (``spark-gym envs --paper-only``)."""
