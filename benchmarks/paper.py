@@ -145,7 +145,7 @@ def publish(profile: str, records: list[dict]) -> None:
             "Versions: "
             + ", ".join(f"{k} {v}" for k, v in machine.get("versions", {}).items())
             + "; "
-            + machine["platform"]
+            + machine.get("platform", "platform not recorded")
             + ".\n"
         )
         parts.append(results_markdown(record))
