@@ -41,10 +41,11 @@ def ensure_demos(
     Reuses ``<folder>/<task>.hdf5`` when it holds at least ``episodes`` demos; renders the view when missing.
     """
     from spark_gym.demos import collect_demos
+    from spark_gym.demos.collect import default_path
     from spark_gym.demos.render import render_demos
     from spark_gym.demos.storage import DemoFile
 
-    path = Path(folder) / f"{task_file(env_id)}.hdf5"
+    path = default_path(folder, env_id)
     if path.exists():
         with DemoFile(path) as demos:
             enough = len(demos) >= episodes
