@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from ..plotting import subplots
+
 
 def _percent(value: float, metric: str) -> str:
     return f"{value:.3f}" if metric == "score" else f"{100 * value:.1f}"
@@ -33,14 +35,10 @@ def print_table(results: list[Any], title: str = "behaviour cloning") -> None:
 
 def plot_curves(results: list[Any], path: str | Path) -> Path | None:
     """Metric vs training epoch/step, one line per seed, one panel per result; ``None`` without matplotlib."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    made = subplots(len(results), figsize=(4.5 * len(results), 3.2))
+    if made is None:
         return None
-    fig, axes = plt.subplots(1, len(results), figsize=(4.5 * len(results), 3.2), squeeze=False)
+    fig, axes = made
     for ax, r in zip(axes[0], results, strict=True):
         for seed in r.seeds:
             unit = "step" if seed.curve and "step" in seed.curve[0] else "epoch"
@@ -55,5 +53,4 @@ def plot_curves(results: list[Any], path: str | Path) -> Path | None:
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

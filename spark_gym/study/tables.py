@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from ..plotting import subplots
+
 STATS = ("best", "final")
 BASELINE = "baseline"
 
@@ -151,16 +153,12 @@ def probe_markdown(probe: Sequence[dict[str, Any]]) -> str:
 def bar_plot(record: dict[str, Any], path: str | Path, stat: str = "best") -> Path | None:
     """Grouped bars per task (one colour per condition, error bars = std over seeds), a panel per suite; ``None``
     without matplotlib."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return None
     runs = record["runs"]
     suites = ordered([r["suite"] for r in runs])
-    fig, axes = plt.subplots(1, len(suites), figsize=(1.2 + 2.2 * max(3, _max_tasks(runs)), 3.6), squeeze=False)
+    made = subplots(len(suites), figsize=(1.2 + 2.2 * max(3, _max_tasks(runs)), 3.6))
+    if made is None:
+        return None
+    fig, axes = made
     for ax, suite in zip(axes[0], suites, strict=True):
         rows = [r for r in runs if r["suite"] == suite]
         tasks = ordered([r["env_id"] for r in rows])
@@ -182,7 +180,6 @@ def bar_plot(record: dict[str, Any], path: str | Path, stat: str = "best") -> Pa
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 

@@ -75,9 +75,16 @@ def test_negative_gains_and_missing_cells(record):
 
 
 def test_bar_plot_writes_an_image_that_opens(record, tmp_path):
+    import matplotlib
     import matplotlib.image
 
-    path = bar_plot(record, tmp_path / "plots" / "bars.png")
+    backend = matplotlib.get_backend()
+    matplotlib.use("svg")  # a notebook's or a GUI user's backend: plotting a result must not switch it
+    try:
+        path = bar_plot(record, tmp_path / "plots" / "bars.png")
+        assert matplotlib.get_backend() == "svg"
+    finally:
+        matplotlib.use(backend)
     image = matplotlib.image.imread(path)
     assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 300
     assert np.std(image[..., :3]) > 0.01  # something is drawn
