@@ -42,6 +42,8 @@ class QuickstartConfig:
     rendering every step is most of the CPU time)."""
     out_dir: str = "runs/quickstart"
     """Where everything goes; a rerun reuses the demos, the post-trained encoder and finished BC runs."""
+    threads: int | None = None
+    """torch threads (default: one per core); 1 when the CPU is shared with other jobs."""
 
 
 def run(cfg: QuickstartConfig) -> dict[str, Any]:
@@ -78,6 +80,7 @@ def run(cfg: QuickstartConfig) -> dict[str, Any]:
         eval_episodes=cfg.eval_episodes,
         horizon=cfg.horizon,
         post=PostTraining(steps=cfg.post_steps),
+        threads=cfg.threads,
         out_dir=cfg.out_dir,
     )
     return run_study(study)

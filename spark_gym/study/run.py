@@ -62,6 +62,9 @@ class StudyConfig:
     """Envs per BC evaluation batch (one batched encoder forward per step)."""
     workers: int | None = None
     """Processes for demo collection and rendering (default: one per core)."""
+    threads: int | None = None
+    """torch intra-op threads of this process (default: torch's, one per core). On a CPU that also runs
+    other jobs use 1: torch's threads then wait on each other and a post-training step ran 15x slower here."""
     out_dir: str = "runs/study"
     """Where demos, clips, encoders, BC runs and the results go; a rerun reuses what is there."""
     progress: bool = True
@@ -85,6 +88,8 @@ class StudyConfig:
             raise ValueError(f"StudyConfig.conditions={self.conditions!r}: use some of {CONDITIONS}")
         if len(set(self.conditions)) != len(self.conditions):
             raise ValueError(f"StudyConfig.conditions={self.conditions!r} repeats a condition")
+        if self.threads is not None and (isinstance(self.threads, bool) or self.threads < 1):
+            raise ValueError(f"StudyConfig.threads={self.threads!r}: give an int >= 1, or None for torch's default")
 
 
 def _suite(env_id: str) -> str:
@@ -139,6 +144,10 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
     from spark_gym.probe import probe_demos
 
     cfg.check()
+    if cfg.threads is not None:
+        import torch
+
+        torch.set_num_threads(cfg.threads)
     console = Console()
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)

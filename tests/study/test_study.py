@@ -10,6 +10,7 @@ import sys
 from dataclasses import replace
 
 import pytest
+import torch
 
 from spark_gym.study import PostTraining, StudyConfig, run_study
 
@@ -64,7 +65,12 @@ def test_a_tiny_study_writes_results_tables_and_plot(study):
 def test_a_rerun_reuses_demos_encoders_and_finished_bc_runs(study):
     out, record = study
     stamps = {p: p.stat().st_mtime_ns for p in [*out.glob("bc/*/*/results.json"), *out.glob("demos/*.hdf5")]}
-    again = run_study(tiny(out))
+    threads = torch.get_num_threads()
+    try:
+        again = run_study(replace(tiny(out), threads=1))
+        assert again["machine"]["torch_threads"] == 1
+    finally:
+        torch.set_num_threads(threads)
     assert again["runs"] == record["runs"]
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
 
@@ -94,3 +100,5 @@ def test_bad_study_configurations(tmp_path):
         run_study(replace(tiny(tmp_path), conditions=("baseline", "baseline")))
     with pytest.raises(ValueError, match="tasks is empty"):
         run_study(replace(tiny(tmp_path), tasks=()))
+    with pytest.raises(ValueError, match=r"threads=0: give an int >= 1"):
+        run_study(replace(tiny(tmp_path), threads=0))
