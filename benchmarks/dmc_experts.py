@@ -49,7 +49,12 @@ DEFAULTS = {
     "walker-walk": (250_000, 400_000, 0.95, 0.93, 0.9),
     "cheetah-run": (300_000, 500_000, 0.8, 0.63, 0.6),
 }
-PER_TASK_ARGS = ("tasks", "steps", "max_steps", "stop_score", "target", "accept", "work_dir")
+# Control steps per SAC decision (DMCStateEnv's action_repeat), as in the SAC/DrQ setups for these tasks:
+# one decision covers 2 or 4 control steps, so an update buys 2-4x the simulated time and the
+# hard tasks train in the updates a CPU session can run. ``steps`` etc. count decisions (SB3 timesteps).
+# walker-stand and reacher-easy were trained without it before it existed.
+ACTION_REPEAT = {"walker-stand": 1, "reacher-easy": 1, "finger-spin": 2, "walker-walk": 2, "cheetah-run": 4}
+PER_TASK_ARGS = ("tasks", "steps", "max_steps", "stop_score", "target", "accept", "action_repeat", "work_dir")
 OTHER = (300_000, 300_000, 2.0, 0.0, 0.0)  # unknown tasks: a fixed budget, never stopped early
 EVAL_SEED = 1_000_000  # evaluation seeds never collide with training episode seeds
 FINAL_SEED = 2_000_000
@@ -73,6 +78,9 @@ class Args:
     accept: tuple[float, ...] = ()
     """A stop (``stop_score`` or ``target``) holds only when the actor's mean over ``final_episodes``
     fresh seeds reaches this; otherwise training goes on (one for all or one per task; empty: ``DEFAULTS``)."""
+    action_repeat: tuple[int, ...] = ()
+    """Control steps per decision: one for all or one per task (empty: ``ACTION_REPEAT``, else 1).
+    Recorded in the weights' ``.json``; the expert holds its actions as long."""
     seed: int = 0
     """Seed of SAC and of the training episodes."""
     work_dir: str = "/work/notes/dmc_runs"
@@ -125,9 +133,11 @@ class Log:
             f.write(line + "\n")
 
 
-def per_task(values: tuple, tasks: tuple[str, ...], name: str, column: int) -> list:
+def per_task(values: tuple, tasks: tuple[str, ...], name: str, column: int | None) -> list:
     count = len(tasks)
     if not values:
+        if column is None:  # the action repeat
+            return [ACTION_REPEAT.get(task, 1) for task in tasks]
         return [DEFAULTS.get(task, OTHER)[column] for task in tasks]
     if len(values) == 1:
         return list(values) * count
@@ -184,6 +194,7 @@ class Plan:
     stop_score: float
     target: float
     accept: float
+    action_repeat: int = 1
 
 
 def train_task(name: str, plan: Plan, args: Args, log: Log) -> bool:
@@ -199,11 +210,17 @@ def train_task(name: str, plan: Plan, args: Args, log: Log) -> bool:
         return True
     run_dir = Path(args.work_dir) / name
     run_dir.mkdir(parents=True, exist_ok=True)
-    env, eval_env = DMCStateEnv(domain, task), DMCStateEnv(domain, task)
+    repeat = plan.action_repeat
+    env, eval_env = DMCStateEnv(domain, task, repeat), DMCStateEnv(domain, task, repeat)
     env.reset(seed=args.seed)
     progress_path, model_path, buffer_path = run_dir / "progress.json", run_dir / "model.zip", run_dir / "replay.pkl"
     if progress_path.exists() and model_path.exists():
         progress = json.loads(progress_path.read_text())
+        if progress.get("action_repeat", 1) != repeat:
+            raise ValueError(
+                f"{name}: the run in {run_dir} was trained with action repeat {progress.get('action_repeat', 1)}, "
+                f"not {repeat}; pass --action-repeat {progress.get('action_repeat', 1)} or another --work-dir"
+            )
         # The update schedule follows this invocation's flags, so a resumed run can change it.
         schedule = {"train_freq": args.train_freq, "gradient_steps": args.gradient_steps}
         model = SAC.load(model_path, env=env, device="cpu", **schedule)
@@ -211,7 +228,7 @@ def train_task(name: str, plan: Plan, args: Args, log: Log) -> bool:
             model.load_replay_buffer(buffer_path)
         log(f"{name}: resumed at {model.num_timesteps} steps (buffer {model.replay_buffer.size()}), {plan}, {schedule}")
     else:
-        progress = {"evals": [], "best_score": -1.0, "best_step": 0, "wall_s": 0.0}
+        progress = {"evals": [], "best_score": -1.0, "best_step": 0, "wall_s": 0.0, "action_repeat": repeat}
         model = SAC(
             "MlpPolicy",
             env,
@@ -325,6 +342,8 @@ def train_task(name: str, plan: Plan, args: Args, log: Log) -> bool:
         "action_dim": int(env.action_space.shape[0]),
         "actor": {"hidden": list(args.net_arch), "activation": "relu", "output": "tanh, then action bounds"},
         "training_steps": int(model.num_timesteps),
+        "action_repeat": repeat,
+        "control_steps": int(model.num_timesteps) * repeat,
         "plan": asdict(plan),
         "stop_reason": hook.stop_reason or f"max_steps {max_steps} reached",
         "result_step": result["step"],
@@ -372,6 +391,7 @@ def main(args: Args) -> None:
         per_task(args.stop_score, args.tasks, "stop-score", 2),
         per_task(args.target, args.tasks, "target", 3),
         per_task(args.accept, args.tasks, "accept", 4),
+        per_task(args.action_repeat, args.tasks, "action-repeat", None),
         strict=True,
     )
     plans = [Plan(*column) for column in columns]

@@ -98,6 +98,54 @@ def test_state_env_observation_is_registered_info_state(make, tmp_path, domain, 
     state_env.close()
 
 
+def test_state_env_action_repeat_holds_the_action_and_sums_rewards():
+    single, repeated = DMCStateEnv("cheetah", "run"), DMCStateEnv("cheetah", "run", action_repeat=4)
+    state, _ = single.reset(seed=5)
+    np.testing.assert_array_equal(repeated.reset(seed=5)[0], state)
+    rng = np.random.default_rng(0)
+    calls, total, done = 0, 0.0, False
+    while not done:
+        action = rng.uniform(-1, 1, single.action_space.shape).astype(np.float32)
+        expected_reward = 0.0
+        for _ in range(4):
+            expected_state, reward, *_, info_single = single.step(action)
+            expected_reward += reward
+        state, reward, terminated, truncated, info = repeated.step(action)
+        np.testing.assert_array_equal(state, expected_state)
+        assert reward == pytest.approx(expected_reward, abs=1e-12)
+        calls, total, done = calls + 1, total + reward, terminated or truncated
+    assert calls == 250 and truncated and not terminated  # 1000 control steps
+    assert info["score"] == pytest.approx(total / 1000) == pytest.approx(info_single["score"])
+    single.close(), repeated.close()
+    with pytest.raises(ValueError, match="action_repeat=0 must be an int >= 1"):
+        DMCStateEnv("cheetah", "run", action_repeat=0)
+
+
+def test_expert_holds_its_action_for_the_trained_action_repeat(make, tmp_path):
+    env = make("cheetah", "run")
+    actor = random_actor(env.state_dim, env.action_space.shape[0])
+    actor.save(tmp_path / "dmc-cheetah-run.npz")
+    record = {"state_keys": list(env.state_keys), "action_repeat": 3}
+    (tmp_path / "dmc-cheetah-run.json").write_text(json.dumps(record))
+    expert = DMCExpert(env, weights_dir=tmp_path)
+    for seed in (1, 2):  # a second episode starts a new hold at its first step
+        _, info = env.reset(seed=seed)
+        expert.reset()
+        for step in range(10):
+            if step % 3 == 0:
+                decided = actor(info["state"])
+            action = expert.act()
+            np.testing.assert_array_equal(action, decided)
+            _, _, _, _, info = env.step(action)
+    with_repeat_1 = DMCExpert(env, weights_dir=tmp_path)
+    with_repeat_1.action_repeat = 1
+    env.reset(seed=1), with_repeat_1.reset()
+    first = with_repeat_1.act()
+    _, _, _, _, info = env.step(first)
+    np.testing.assert_array_equal(with_repeat_1.act(), actor(info["state"]))
+    assert not np.array_equal(actor(info["state"]), first)
+
+
 @pytest.mark.slow
 def test_training_script_trains_resumes_and_skips(tmp_path):
     pytest.importorskip("stable_baselines3")
@@ -106,19 +154,25 @@ def test_training_script_trains_resumes_and_skips(tmp_path):
     common += ["--eval-episodes", "1", "--final-episodes", "1", "--log-every", "100", "--checkpoint-every", "200"]
     common += ["--work-dir", str(tmp_path / "runs"), "--weights-dir", str(weights)]
 
-    def run(*extra: str) -> str:
+    def run(*extra: str, repeat: str = "2") -> str:
         done = subprocess.run(
-            [sys.executable, str(SCRIPT), *common, *extra], capture_output=True, text=True, timeout=300
+            [sys.executable, str(SCRIPT), *common, "--action-repeat", repeat, *extra],
+            capture_output=True,
+            text=True,
+            timeout=300,
         )
         assert done.returncode == 0, done.stderr[-3000:]
         return done.stdout
 
     out = run("--session-steps", "200")  # a run stopped half way, as a killed one would be
     assert "session stopped at 200/400" in out and not weights.exists()
+    with pytest.raises(AssertionError, match=r"trained with action repeat 2, not 1; pass --action-repeat 2"):
+        run(repeat="1")
     out = run()
     assert "resumed at 200 steps" in out
     record = json.loads((weights / "dmc-reacher-easy.json").read_text())
     assert record["training_steps"] == 400 and [e["step"] for e in record["eval_curve"]] == [200, 400]
+    assert record["action_repeat"] == 2 and record["control_steps"] == 800
     assert record["state_keys"] == ["position", "to_target", "velocity"] and len(record["final_scores"]) == 1
     # Never accepted (reacher-easy's default bar is 0.9): the best-checked actor is the result.
     assert record["stop_reason"] == "max_steps 400 reached" and record["checks"][-1]["scores"] == record["final_scores"]

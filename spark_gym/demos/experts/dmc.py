@@ -115,12 +115,15 @@ class DMCStateEnv(gym.Env):
 
     Observations are float64 (k,), dm_control's observation dict flattened in its spec's key order:
     the vector ``SparkGym/DMC-<domain>-<task>-v0`` puts in ``info["state"]``. Actions are float32 (m,)
-    in dm_control's bounds. Episodes last 1000 steps, then ``truncated=True``; ``info["score"]`` at the
-    last step is the return / 1000. ``reset(seed=s)`` reseeds ``task.random`` as the registered env
-    does, so with the same seed and actions both envs visit the same states.
+    in dm_control's bounds. Episodes last 1000 control steps, then ``truncated=True``; ``info["score"]``
+    at the last step is the return / 1000. ``reset(seed=s)`` reseeds ``task.random`` as the registered
+    env does, so with the same seed and actions both envs visit the same states.
 
     Args:
         domain, task: a dm_control suite task, e.g. ``"walker"``, ``"stand"``.
+        action_repeat: control steps each ``step`` holds its action for (its reward is their sum), so an
+            episode is ``1000 / action_repeat`` calls; the common SAC/DrQ setting for cheetah (4), walker
+            and finger (2), which trains those tasks in fewer updates.
 
     Example:
         >>> env = DMCStateEnv("walker", "stand")
@@ -131,11 +134,13 @@ class DMCStateEnv(gym.Env):
 
     metadata = {"render_modes": []}  # noqa: RUF012
 
-    def __init__(self, domain: str, task: str) -> None:
+    def __init__(self, domain: str, task: str, action_repeat: int = 1) -> None:
         require("dm_control", "dmc")
         from dm_control import suite
 
-        self.domain, self.task = domain, task
+        if isinstance(action_repeat, bool) or not isinstance(action_repeat, int) or action_repeat < 1:
+            raise ValueError(f"DMCStateEnv: action_repeat={action_repeat!r} must be an int >= 1")
+        self.domain, self.task, self.action_repeat = domain, task, action_repeat
         self.dmc = suite.load(domain, task)
         spec = self.dmc.observation_spec()
         self.state_keys = tuple(spec)
@@ -159,8 +164,12 @@ class DMCStateEnv(gym.Env):
         return flat_state(self.dmc.reset().observation, self.state_keys), {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-        timestep = self.dmc.step(action)
-        reward = float(timestep.reward)
+        reward = 0.0
+        for _ in range(self.action_repeat):
+            timestep = self.dmc.step(action)
+            reward += float(timestep.reward)
+            if timestep.last():
+                break
         self._return += reward
         terminated = truncated = False
         info: dict[str, Any] = {}
@@ -179,6 +188,9 @@ class DMCExpert(Expert):
 
     The state is recomputed from the simulator (``env.dmc.task.get_observation(env.dmc.physics)``
     flattened in ``env.state_keys`` order), the same vector as the env's latest ``info["state"]``.
+    An actor trained with an action repeat k (``"action_repeat"`` in its ``.json``) decides at control
+    steps 0, k, 2k, ... of an episode (read from the physics clock) and holds that action in between,
+    so it sees the states it was trained on.
 
     Args:
         env: the unwrapped env (``gym.make("SparkGym/DMC-walker-stand-v0").unwrapped``).
@@ -223,6 +235,16 @@ class DMCExpert(Expert):
         self.actor = NumpyActor.load(path)
         if self.actor.state_dim != env.state_dim:
             raise ValueError(f"DMCExpert: {path} takes {self.actor.state_dim}-d states, the env's are {env.state_dim}")
+        self.action_repeat = int(self.meta.get("action_repeat", 1))
+        self._held: tuple[int, np.ndarray] | None = None  # (decision step, action)
+
+    def reset(self) -> None:
+        self._held = None
+
+    def control_step(self) -> int:
+        """Control steps elapsed in the current episode, from the physics clock."""
+        dmc = self.env.dmc
+        return round(float(dmc.physics.data.time) / dmc.control_timestep())
 
     def state(self) -> np.ndarray:
         """The env's current flat state, float64 (k,), equal to its latest ``info["state"]``."""
@@ -230,5 +252,9 @@ class DMCExpert(Expert):
         return flat_state(dmc.task.get_observation(dmc.physics), self.env.state_keys)
 
     def expert_action(self) -> np.ndarray:
-        """The actor's deterministic action, float32 (m,)."""
-        return self.actor(self.state())
+        """The actor's deterministic action, float32 (m,) (held over ``action_repeat`` control steps)."""
+        step = self.control_step()
+        decision = step - step % self.action_repeat
+        if self._held is None or self._held[0] != decision:
+            self._held = (decision, self.actor(self.state()))
+        return self._held[1]
