@@ -7,13 +7,16 @@ for DMC, its normalised score (return / 1000) over ``dmc_episodes`` episodes; th
 to the protocol's 25 (Meta-World, Kitchen) or 100 (DMC) demos where fewer were timed (the output says
 which): each further demo costs the success-rate run's wall time per episode (same workers, start-up
 amortised) divided by the success rate. Experts that are missing (not written yet, no DMC weights) are
-skipped with a note. Results: ``benchmarks/results/experts.json`` and ``experts.md``.
+skipped with a note. DMC rows also say what training the expert cost (from its weights' ``.json``).
+Results: ``benchmarks/results/experts.json`` and ``experts.md``; rows of envs this run does not measure are
+kept from the existing JSON (``--no-keep-others`` drops them), so ``--suites dmc`` updates only DMC.
 
 Run: ``python benchmarks/experts.py`` (``--help`` for options), e.g. ``--suites metaworld``.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import statistics
 import tempfile
@@ -39,6 +42,8 @@ from spark_gym.envs import metaworld as mw
 
 RESULTS = Path(__file__).parent / "results"
 TARGETS = {"metaworld": 25, "kitchen": 25, "dmc": 100}  # demos per task in the BC protocols
+# The issue's aims for the DMC experts' mean normalised score.
+DMC_AIMS = {"walker-stand": 0.9, "walker-walk": 0.9, "reacher-easy": 0.9, "finger-spin": 0.8, "cheetah-run": 0.6}
 
 
 @dataclass
@@ -68,6 +73,8 @@ class Args:
     """Worker processes for both measurements (default: one per core)."""
     out: str = str(RESULTS / "experts.json")
     """JSON output path; the Markdown table goes beside it (.md)."""
+    keep_others: bool = True
+    """Keep the rows (and skip notes) of envs this run does not measure from the existing ``out`` file."""
 
 
 def env_ids(args: Args) -> list[tuple[str, str]]:
@@ -116,9 +123,11 @@ def measure(suite: str, env_id: str, args: Args, workers: int) -> dict:
     row: dict = {"suite": suite, "env_id": env_id, "episodes": n, "noise": args.noise, "workers": workers}
     row["steps_per_episode"] = statistics.mean(e.length for e in episodes)
     row["rate_wall_s"] = rate_s
+    row["date"] = time.strftime("%Y-%m-%d %H:%M")
     if suite == "dmc":
         scores = [float(e.score) for e in episodes]
-        row.update(score_mean=statistics.mean(scores), score_std=statistics.pstdev(scores))
+        row.update(score_mean=statistics.mean(scores), score_std=statistics.pstdev(scores), scores=scores)
+        row["training"] = dmc_training(env_id)
     else:
         wins = sum(bool(e.success) for e in episodes)
         row.update(successes=wins, success_rate=wins / n)
@@ -145,6 +154,48 @@ def measure(suite: str, env_id: str, args: Args, workers: int) -> dict:
         extrapolated=timed < target,
     )
     return row
+
+
+def dmc_training(env_id: str) -> dict:
+    """What the DMC expert's training cost, from the ``.json`` beside its weights."""
+    env = gym.make(env_id, image_size=16)
+    try:
+        meta = make_expert(env.unwrapped).meta
+    finally:
+        env.close()
+    repeat = int(meta.get("action_repeat", 1))
+    return {
+        "task": meta.get("task"),
+        "decisions": meta.get("training_steps"),
+        "action_repeat": repeat,
+        "control_steps": meta.get("control_steps", meta.get("training_steps", 0) * repeat),
+        "wall_time_s": meta.get("wall_time_s"),
+        "stop_reason": meta.get("stop_reason"),
+        "check_mean_score": meta.get("final_mean_score"),
+        "aim": DMC_AIMS.get(meta.get("task", "")),
+    }
+
+
+def merge_previous(rows: list[dict], notes: list[str], args: Args) -> tuple[list[dict], list[str]]:
+    """Rows and notes of the existing results file for envs this run neither measured nor skipped."""
+    path = Path(args.out)
+    if not args.keep_others or not path.exists():
+        return rows, notes
+    previous = json.loads(path.read_text())
+    skipped_now = {note.split(":", 1)[0] for note in notes}
+    fresh = {r["env_id"]: r for r in rows}
+    merged = []  # the previous order, a re-measured env in its old place, new envs after
+    for old in previous.get("results", []):
+        if old["env_id"] in fresh:
+            merged.append(fresh.pop(old["env_id"]))
+        elif old["env_id"] not in skipped_now:
+            merged.append(old)
+    merged += fresh.values()
+    suites = ("metaworld", "kitchen", "dmc")
+    merged.sort(key=lambda r: suites.index(r["suite"]) if r["suite"] in suites else len(suites))
+    measured = {r["env_id"] for r in rows} | skipped_now
+    kept_notes = [n for n in previous.get("machine", {}).get("skipped", []) if n.split(":", 1)[0] not in measured]
+    return merged, kept_notes + notes
 
 
 def render_timing(path: Path, size: int, target: int, workers: int) -> dict:
@@ -180,9 +231,12 @@ def markdown(rows: list[dict], notes: list[str], workers: int, load: tuple[float
         "run's wall time per episode divided by the success rate. Rendering: one stored episode re-rendered at the "
         "file's camera, its time per frame scaled to all demos' frames over the workers.",
         "",
+        "Rows measured at another time than this run were kept from an earlier run (`--keep-others`); "
+        "the load average is this run's.",
+        "",
         "| env | episodes | success / score | s per episode | demos timed | time for 25 / 100 demos | "
-        "+ rendering them (extrapolated) |",
-        "|---|---|---|---|---|---|---|",
+        "+ rendering them (extrapolated) | measured |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         quality = (
@@ -202,8 +256,34 @@ def markdown(rows: list[dict], notes: list[str], workers: int, load: tuple[float
             if "render_s_for_target" in r
             else "-"
         )
-        row = f"| {r['env_id']} | {r['episodes']} | {quality} | {per_episode:.1f} | {timed} | {timing} | {render} |"
+        row = (
+            f"| {r['env_id']} | {r['episodes']} | {quality} | {per_episode:.1f} | {timed} | {timing} | {render} "
+            f"| {r.get('date', '-')} |"
+        )
         lines.append(row)
+    dmc_rows = [r for r in rows if "training" in r]
+    if dmc_rows:
+        lines += [
+            "",
+            "## DMC experts: score and what training cost",
+            "",
+            "SB3 SAC on states (`benchmarks/dmc_experts.py`, one torch thread on one core of this CPU). "
+            "Decisions: SAC steps (one update each); with an action repeat k each decision is held for k control "
+            "steps. Check: the accepted actor's mean over 10 fresh seeds during training; score: the table above "
+            "(registered env, seeds 0-9).",
+            "",
+            "| task | aim | score | check | decisions | action repeat | control steps | training wall time | stop |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in dmc_rows:
+            t = r["training"]
+            aim = f">= {t['aim']}" if t.get("aim") is not None else "-"
+            wall = f"{t['wall_time_s'] / 60:.0f} min" if t.get("wall_time_s") else "-"
+            check = f"{t['check_mean_score']:.3f}" if t.get("check_mean_score") is not None else "-"
+            lines.append(
+                f"| {t['task']} | {aim} | {r['score_mean']:.3f} | {check} | {t['decisions']} | {t['action_repeat']} | "
+                f"{t['control_steps']} | {wall} | {t['stop_reason']} |"
+            )
     if notes:
         lines += ["", "Skipped:", ""] + [f"- {note}" for note in notes]
     return "\n".join(lines) + "\n"
@@ -236,6 +316,7 @@ def main(args: Args) -> list[dict]:
         table.add_row(r["env_id"], str(r["episodes"]), quality, str(r.get("timed_demos", "-")), target)
     console.print(table)
     load = (load_start, os.getloadavg()[0])
+    rows, notes = merge_previous(rows, notes, args)
     out = write_results(
         "experts", args, rows, args.out, numpy=np.__version__, workers=workers, skipped=notes, load_average=load
     )

@@ -104,23 +104,31 @@ def test_gpu_trainer_script_runs_on_a_cpu(tmp_path):
 
 def test_experts(tmp_path):
     out = tmp_path / "e.json"
-    run(
-        "experts.py", "--suites", "metaworld", "dmc", "--metaworld-tasks", "reach", "--dmc-tasks", "humanoid-run",
-        "--episodes", "1", "--dmc-episodes", "1", "--timing-demos", "1", "--render-size", "16", "--workers", "1",
-        "--out", str(out),
-    )  # fmt: skip
+    common = ["--episodes", "1", "--dmc-episodes", "1", "--timing-demos", "1", "--render-size", "16"]
+    common += ["--workers", "1", "--out", str(out)]
+    run("experts.py", "--suites", "metaworld", "--metaworld-tasks", "reach", *common)
+    # A second run of another suite keeps the first run's rows (--keep-others is the default).
+    run("experts.py", "--suites", "dmc", "--dmc-tasks", "walker-stand", "humanoid-run", *common)
     record = json.loads(out.read_text())
     rows = {r["env_id"]: r for r in record["results"]}
+    assert list(rows) == ["SparkGym/Metaworld-reach-v0", "SparkGym/DMC-walker-stand-v0"]
     reach = rows["SparkGym/Metaworld-reach-v0"]
     assert reach["episodes"] == 1 and 0.0 <= reach["success_rate"] <= 1.0
     if reach["success_rate"]:
         assert reach["timed_demos"] == 1 and reach["target_demos"] == 25 and reach["extrapolated"]
         assert reach["collect_s_for_target"] > reach["timed_collect_s"] > 0
         assert reach["render_size"] == 16 and reach["render_ms_per_frame"] > 0
-    # A DMC task is measured if its expert's weights exist, else skipped with a note.
-    humanoid = "SparkGym/DMC-humanoid-run-v0"
-    assert humanoid in rows or any(note.startswith(humanoid) for note in record["machine"]["skipped"])
-    assert "| SparkGym/Metaworld-reach-v0 | 1 |" in out.with_suffix(".md").read_text()
+    # The committed walker-stand expert: its score, and its training cost from the weights' json.
+    walker = rows["SparkGym/DMC-walker-stand-v0"]
+    assert walker["target_demos"] == 100 and walker["steps_per_episode"] == 1000 and len(walker["scores"]) == 1
+    assert walker["score_mean"] > 0.5
+    training = walker["training"]
+    assert training["task"] == "walker-stand" and training["aim"] == 0.9 and training["action_repeat"] == 1
+    assert training["decisions"] == training["control_steps"] > 0 and training["wall_time_s"] > 0
+    assert any(note.startswith("SparkGym/DMC-humanoid-run-v0: no expert") for note in record["machine"]["skipped"])
+    md = out.with_suffix(".md").read_text()
+    assert "| SparkGym/Metaworld-reach-v0 | 1 |" in md and "| walker-stand | >= 0.9 |" in md
+    assert "| SparkGym/DMC-humanoid-run-v0 | " not in md
 
 
 def test_bc_speed(tmp_path):
