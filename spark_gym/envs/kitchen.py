@@ -183,6 +183,11 @@ class KitchenPixelEnv(PixelTaskEnv):
             views={FREE_CAMERA: dict(DEFAULT_CAMERA_CONFIG)},
         )
 
+    @property
+    def home_qpos(self) -> np.ndarray:
+        """FrankaKitchen-v1's start configuration before reset noise, float64 (nq,) (a copy): arm, gripper, objects."""
+        return self._init_qpos.copy()
+
     # -- scoring -------------------------------------------------------------------------------
     def goal_distance(self) -> float:
         """``|qpos[qpos_index] - target|`` now: rad, or m for ``sdoor-open``."""

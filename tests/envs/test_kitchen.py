@@ -201,6 +201,10 @@ def test_reset_noise_bounds(make):
         assert np.all(np.abs(state[:7] - start[:7]) <= kitchen.RESET_NOISE + 1e-12)
         np.testing.assert_array_equal(state[7:30], start[7:30])  # only the arm is perturbed
         np.testing.assert_array_equal(still.reset(seed=seed)[1]["state"][:30], start)
+    home = noisy.unwrapped.home_qpos
+    np.testing.assert_array_equal(home, start)  # resets perturb each episode's start, never the home pose
+    home[:] = 0.0
+    np.testing.assert_array_equal(noisy.unwrapped.home_qpos, start)
 
 
 def test_fresh_process_determinism_and_clean_exit():

@@ -333,7 +333,7 @@ class KitchenExpert(Expert):
             raise ValueError(f"KitchenExpert: no script for task {env.task!r}; scripted: {', '.join(SCRIPTS)}")
         self.scene = Scene(env)
         # The posture the arm's redundancy returns to: FrankaKitchen-v1's start, before the env's reset noise.
-        self.tracker = ArmTracker(env.kitchen.robot_env, rest=env._init_qpos[:7])
+        self.tracker = ArmTracker(env.kitchen.robot_env, rest=env.home_qpos[:7])
         self.waypoints, self.retry_from = SCRIPTS[env.task]()
         self.reset()
 
