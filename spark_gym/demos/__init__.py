@@ -6,6 +6,7 @@
 - ``render_demos(path, camera=..., size=...)``: re-render any camera at any size from the stored simulator
   states, bit-identical to the live frames (``spark-gym demos render``).
 - ``export_minari`` / ``import_minari``: Minari datasets with image observations, losslessly.
+- ``import_lerobot``: a local LeRobot dataset (v2.x or v3.0: Parquet + MP4/PNG frames), without simulator states.
 
 Nothing here imports h5py, minari or a simulator until it is used (``pip install "spark-gym[demos]"``).
 """
@@ -13,6 +14,7 @@ Nothing here imports h5py, minari or a simulator until it is used (``pip install
 from __future__ import annotations
 
 from .collect import collect_demos, expert_episode, replay_episode
+from .lerobot_io import import_lerobot
 from .minari_io import export_minari, import_minari
 from .render import make_render_env, render_demos, render_episode
 from .storage import FORMAT_VERSION, DemoFile, DemoMeta, DemoWriter, Episode, load_demos, read_meta, write_demos
@@ -26,6 +28,7 @@ __all__ = [
     "collect_demos",
     "expert_episode",
     "export_minari",
+    "import_lerobot",
     "import_minari",
     "load_demos",
     "make_render_env",

@@ -5,6 +5,7 @@ spark-gym demos render --demos demos/Metaworld-assembly-v0.hdf5 --camera corner2
 spark-gym demos info --demos demos/
 spark-gym demos export-minari --demos demos/Metaworld-assembly-v0.hdf5
 spark-gym demos import-minari --dataset spark-gym/metaworld-assembly/expert-v0 --out back.hdf5
+spark-gym demos import-lerobot --dataset ~/lerobot/pusht --out pusht.hdf5 --size 224
 """
 
 from __future__ import annotations
@@ -96,6 +97,24 @@ class ImportMinariCommand:
     """Replace an existing demo file."""
 
 
+@dataclass
+class ImportLeRobotCommand:
+    """Import a local LeRobot dataset folder (format v2.0, v2.1 or v3.0) as a demo file."""
+
+    dataset: str
+    """The dataset folder (holding meta/info.json)."""
+    out: str
+    """The demo file to write (.hdf5)."""
+    cameras: tuple[str, ...] | None = None
+    """Camera keys or short names to import (default: all)."""
+    size: int | None = None
+    """Side of the square (centre-cropped) frames, pixels (default: each camera's shorter side)."""
+    env_id: str = ""
+    """The registered env the demos belong to, recorded in the file (default: none)."""
+    overwrite: bool = False
+    """Replace an existing demo file."""
+
+
 def info(demos: str) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -140,10 +159,11 @@ def run(argv: list[str]) -> None:
             "info": InfoCommand,
             "export-minari": ExportMinariCommand,
             "import-minari": ImportMinariCommand,
+            "import-lerobot": ImportLeRobotCommand,
         },
         args=argv,
         prog="spark-gym demos",
-        description="Expert demonstrations: collect, re-render from stored states, inspect, Minari interop.",
+        description="Expert demonstrations: collect, re-render from stored states, inspect, Minari/LeRobot interop.",
     )
     if isinstance(command, CollectCommand):
         from .collect import collect_demos
@@ -187,6 +207,13 @@ def run(argv: list[str]) -> None:
             view = (command.camera or meta.env_kwargs["camera"], command.size or int(meta.env_kwargs["image_size"]))
         folder = export_minari(command.demos, command.dataset_id, view=view, root=command.root, author=command.author)
         print(f"wrote {folder}")
+    elif isinstance(command, ImportLeRobotCommand):
+        from .lerobot_io import import_lerobot
+
+        cameras = None if command.cameras is None else list(command.cameras)
+        path = import_lerobot(command.dataset, command.out, cameras=cameras, size=command.size, env_id=command.env_id,
+                              overwrite=command.overwrite)  # fmt: skip
+        print(f"wrote {path}")
     else:
         from .minari_io import import_minari
 

@@ -1,0 +1,271 @@
+"""``import_lerobot``: a local LeRobot dataset (format v2.0, v2.1 or v3.0) as a demo file.
+
+LeRobot stores one row per frame: the observation at that frame and the action taken there, in Parquet
+files, with camera streams as MP4 videos (``dtype: video``) or as encoded images inside the Parquet
+(``dtype: image``). v2.x keeps one Parquet (and one video per camera) per episode and lists episodes in
+``meta/episodes.jsonl``; v3.0 packs many episodes per file and locates each one through
+``meta/episodes/chunk-*/file-*.parquet`` (row range, video file and ``from_timestamp``).
+
+An episode of N frames becomes N - 1 steps: the N frames are the observations (reset + after each step)
+and the first N - 1 actions the actions, so frame t + 1 is what action t led to; the last action has no
+resulting frame and is dropped, its ``next.reward`` added to the last kept step's and its ``next.success``
+or-ed into it, so returns and success match LeRobot's. ``next.reward`` / ``next.success`` become rewards
+and success flags where present; ``next.done`` on the last frame gives ``terminated`` (LeRobot does not
+tell termination from truncation), else ``truncated``. Numeric ``observation.*`` features become ``states``
+(concatenated, float64) and ``observation.state`` also ``proprio``. Camera frames are centre-cropped to a
+square and, if ``size`` asks, resized (demo views are square), one view per camera named after its key
+(``observation.images.top`` -> ``top``). The result has no simulator states, so it cannot be re-rendered.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import require
+from .records import DemoMeta, Episode, View
+from .storage import DemoWriter, check_writable_target
+
+EXTRA = "lerobot"
+VERSIONS = ("v2.0", "v2.1", "v3.0")
+CAMERA_PREFIX = "observation.images."
+
+
+def _camera_name(key: str) -> str:
+    return key[len(CAMERA_PREFIX) :] if key.startswith(CAMERA_PREFIX) else key
+
+
+class LeRobotFolder:
+    """A local LeRobot dataset folder: its ``meta/info.json``, episode list and per-episode tables.
+
+    Args:
+        root: the dataset folder (the one holding ``meta/info.json``).
+
+    Raises:
+        ValueError: not a LeRobot dataset, or a format version other than those in ``VERSIONS``.
+    """
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(root).expanduser()
+        info_path = self.root / "meta" / "info.json"
+        if not info_path.is_file():
+            raise ValueError(
+                f"dataset={str(self.root)!r} is not a LeRobot dataset folder (no meta/info.json); pass the folder "
+                "a LeRobot dataset was downloaded or recorded to"
+            )
+        self.info: dict[str, Any] = json.loads(info_path.read_text())
+        self.version = str(self.info.get("codebase_version", ""))
+        if self.version not in VERSIONS:
+            raise ValueError(
+                f"{info_path}: LeRobot format {self.version or 'unknown'!r}; spark-gym reads {', '.join(VERSIONS)} "
+                "(convert older datasets with LeRobot's own conversion scripts)"
+            )
+        self.fps = float(self.info["fps"])
+        self.features: dict[str, dict[str, Any]] = self.info["features"]
+        if "action" not in self.features:
+            raise ValueError(f"{info_path}: the dataset has no 'action' feature, so it holds no demonstrations")
+        self.cameras = [k for k, f in self.features.items() if f.get("dtype") in ("video", "image")]
+        self._pq = require("pyarrow.parquet", EXTRA)
+        self.episodes = self._episode_rows()
+        self._table_cache: tuple[Path, Any] | None = None
+
+    def _episode_rows(self) -> list[dict[str, Any]]:
+        if self.version.startswith("v2"):
+            path = self.root / "meta" / "episodes.jsonl"
+            if not path.is_file():
+                raise ValueError(f"{self.root}: a LeRobot {self.version} dataset needs meta/episodes.jsonl")
+            rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        else:
+            files = sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+            if not files:
+                raise ValueError(f"{self.root}: a LeRobot v3.0 dataset needs meta/episodes/chunk-*/file-*.parquet")
+            rows = [row for f in files for row in self._pq.read_table(f).to_pylist()]
+        return sorted(rows, key=lambda r: int(r["episode_index"]))
+
+    def _read(self, path: Path) -> Any:
+        if self._table_cache is None or self._table_cache[0] != path:
+            if not path.is_file():
+                raise FileNotFoundError(f"LeRobot dataset {self.root}: {path} is missing")
+            self._table_cache = (path, self._pq.read_table(path))
+        return self._table_cache[1]
+
+    def frames_table(self, row: dict[str, Any]) -> dict[str, list[Any]]:
+        """The episode's frame rows as columns (Python lists), sorted by ``frame_index``."""
+        episode = int(row["episode_index"])
+        if self.version.startswith("v2"):
+            chunk = episode // int(self.info.get("chunks_size", 1000))
+            path = self.root / self.info["data_path"].format(episode_chunk=chunk, episode_index=episode)
+            table = self._read(path)
+        else:
+            chunk, file = int(row["data/chunk_index"]), int(row["data/file_index"])
+            path = self.root / self.info["data_path"].format(chunk_index=chunk, file_index=file)
+            table = self._read(path)
+            import pyarrow.compute as pc
+
+            table = table.filter(pc.equal(table["episode_index"], episode))
+        columns = table.to_pydict()
+        if not columns.get("frame_index"):
+            raise ValueError(f"LeRobot dataset {self.root}: episode {episode} has no frames in {path}")
+        order = np.argsort(columns["frame_index"], kind="stable")
+        return {key: [values[i] for i in order] for key, values in columns.items()}
+
+    def camera_frames(self, key: str, row: dict[str, Any], columns: dict[str, list[Any]]) -> np.ndarray:
+        """uint8 (N, H, W, 3): camera ``key`` at each of the episode's frames."""
+        if self.features[key]["dtype"] == "image":
+            from PIL import Image
+
+            def decode(cell: Any) -> np.ndarray:
+                data = cell["bytes"] if isinstance(cell, dict) else cell
+                if data is None:  # an image stored by path beside the dataset
+                    data = (self.root / cell["path"]).read_bytes()
+                return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
+
+            return np.stack([decode(cell) for cell in columns[key]])
+        from ..trainer.video import VideoFolder
+
+        episode = int(row["episode_index"])
+        if self.version.startswith("v2"):
+            chunk = episode // int(self.info.get("chunks_size", 1000))
+            path = self.root / self.info["video_path"].format(episode_chunk=chunk, video_key=key, episode_index=episode)
+            start = 0.0
+        else:
+            chunk, file = int(row[f"videos/{key}/chunk_index"]), int(row[f"videos/{key}/file_index"])
+            path = self.root / self.info["video_path"].format(video_key=key, chunk_index=chunk, file_index=file)
+            start = float(row[f"videos/{key}/from_timestamp"])
+        if not path.is_file():
+            raise FileNotFoundError(f"LeRobot dataset {self.root}: the video {path} of {key!r} is missing")
+        video = VideoFolder(path)
+        fps = video.fps(0)
+        indices = np.rint((start + np.asarray(columns["timestamp"], np.float64)) * fps).astype(np.int64)
+        return video.read(0, indices)
+
+
+def _square(frames: np.ndarray, size: int | None) -> np.ndarray:
+    """Centre-crop (N, H, W, 3) to (N, s, s, 3), s = min(H, W), then resize to ``size`` (antialiased)."""
+    _, height, width, _ = frames.shape
+    side = min(height, width)
+    top, left = (height - side) // 2, (width - side) // 2
+    frames = frames[:, top : top + side, left : left + side]
+    if size is None or size == side:
+        return np.ascontiguousarray(frames)
+    from PIL import Image
+
+    return np.stack([np.asarray(Image.fromarray(f).resize((size, size), Image.Resampling.BILINEAR)) for f in frames])
+
+
+def _column(columns: dict[str, list[Any]], key: str, dtype: type, steps: int) -> np.ndarray:
+    return np.asarray(columns[key], dtype).reshape(len(columns[key]), -1)[:steps]
+
+
+def import_lerobot(
+    dataset: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    cameras: Sequence[str] | None = None,
+    size: int | None = None,
+    env_id: str = "",
+    overwrite: bool = False,
+) -> Path:
+    """Write a local LeRobot dataset as a demo file; returns its path.
+
+    Args:
+        dataset: the dataset folder (holding ``meta/info.json``), e.g. a ``huggingface-cli download`` of
+            ``lerobot/pusht``.
+        out: the demo file to write (``.hdf5``).
+        cameras: camera feature keys (``observation.images.top``) or their short names (``top``) to import
+            (default: every camera); an empty list imports no pixels.
+        size: side of the square frames, pixels (default: the shorter side of each camera's frames).
+        env_id: the registered env the demos belong to, if any (recorded in the file; default: none).
+        overwrite: replace an existing demo file.
+
+    Raises:
+        ValueError: not a LeRobot dataset, an unsupported format version, an unknown camera, an episode
+            shorter than two frames, or a bad ``size``.
+        FileNotFoundError: a data or video file the metadata names is missing.
+    """
+    if size is not None and (isinstance(size, bool) or not isinstance(size, int) or size < 1):
+        raise ValueError(f"size={size!r} must be a positive int (pixels) or None for the cameras' own size")
+    folder = LeRobotFolder(dataset)
+    by_name = {_camera_name(k): k for k in folder.cameras}
+    if cameras is None:
+        keys = list(folder.cameras)
+    else:
+        unknown = [c for c in cameras if c not in folder.cameras and c not in by_name]
+        if unknown:
+            raise ValueError(
+                f"cameras={list(cameras)!r}: {unknown} not in the dataset; it has {folder.cameras or 'no cameras'}"
+            )
+        keys = [c if c in folder.cameras else by_name[c] for c in cameras]
+    out = check_writable_target(out, overwrite=overwrite)
+    state_keys = [
+        k
+        for k, f in folder.features.items()
+        if k.startswith("observation.") and k not in folder.cameras and f.get("dtype") not in ("string", "bool")
+    ]
+    has_success = "next.success" in folder.features
+    first_view: View | None = None  # the first camera's view, recorded as the file's camera and size
+    with DemoWriter(out, overwrite=overwrite) as writer:
+        for row in folder.episodes:
+            columns = folder.frames_table(row)
+            frames = len(columns["frame_index"])
+            if frames < 2:
+                raise ValueError(
+                    f"LeRobot dataset {folder.root}: episode {row['episode_index']} has {frames} frame(s); "
+                    "a demo needs at least two (an observation, an action, the next observation)"
+                )
+            steps = frames - 1
+            states = np.concatenate(
+                [np.zeros((frames, 0))] + [_column(columns, k, np.float64, frames) for k in state_keys], axis=1
+            )
+            proprio = (
+                _column(columns, "observation.state", np.float32, frames)
+                if "observation.state" in columns
+                else np.zeros((frames, 0), np.float32)
+            )
+            pixels: dict[View, np.ndarray] = {}
+            for key in keys:
+                square = _square(folder.camera_frames(key, row, columns), size)
+                view = (_camera_name(key), square.shape[1])
+                pixels[view] = square
+                first_view = first_view or view
+            rewards = np.zeros(steps)
+            if "next.reward" in columns:
+                all_rewards = np.asarray(columns["next.reward"], np.float64).reshape(-1)
+                rewards = all_rewards[:steps].copy()
+                rewards[-1] += all_rewards[steps]
+            successes = None
+            if has_success:
+                all_successes = np.asarray(columns["next.success"], bool).reshape(-1)
+                successes = all_successes[:steps].copy()
+                successes[-1] |= all_successes[steps]
+            done = bool(np.asarray(columns["next.done"]).reshape(-1)[-1]) if "next.done" in columns else False
+            writer.add(
+                Episode(
+                    seed=-1,
+                    actions=_column(columns, "action", np.float32, steps),
+                    rewards=rewards,
+                    states=states,
+                    proprio=proprio,
+                    successes=successes,
+                    terminated=done,
+                    truncated=not done,
+                    pixels=pixels,
+                )
+            )
+        meta = DemoMeta(
+            env_id=env_id,
+            env_kwargs={"image_size": first_view[1], "camera": first_view[0]} if first_view else {},
+            suite="",
+            expert=f"lerobot ({folder.info.get('robot_type') or 'unknown robot'})",
+            source=f"lerobot:{folder.root.name} (format {folder.version}, {folder.fps:g} fps)",
+            has_success=has_success and writer.count > 0,
+            episodes_requested=writer.count,
+            episodes_tried=writer.count,
+        )
+        return writer.close(meta)
