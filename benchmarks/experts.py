@@ -189,7 +189,7 @@ def merge_previous(rows: list[dict], notes: list[str], args: Args) -> tuple[list
         if old["env_id"] in fresh:
             merged.append(fresh.pop(old["env_id"]))
         elif old["env_id"] not in skipped_now:
-            merged.append(old)
+            merged.append({**old, "kept": True})  # measured by an earlier run
     merged += fresh.values()
     suites = ("metaworld", "kitchen", "dmc")
     merged.sort(key=lambda r: suites.index(r["suite"]) if r["suite"] in suites else len(suites))
@@ -231,9 +231,14 @@ def markdown(rows: list[dict], notes: list[str], workers: int, load: tuple[float
         "run's wall time per episode divided by the success rate. Rendering: one stored episode re-rendered at the "
         "file's camera, its time per frame scaled to all demos' frames over the workers.",
         "",
-        "Rows measured at another time than this run were kept from an earlier run (`--keep-others`); "
-        "the load average is this run's.",
-        "",
+    ]
+    if any(r.get("kept") for r in rows):
+        lines += [
+            "Rows measured at another time than this run were kept from an earlier run (`--keep-others`); "
+            "the load average is this run's.",
+            "",
+        ]
+    lines += [
         "| env | episodes | success / score | s per episode | demos timed | time for 25 / 100 demos | "
         "+ rendering them (extrapolated) | measured |",
         "|---|---|---|---|---|---|---|---|",
@@ -269,8 +274,8 @@ def markdown(rows: list[dict], notes: list[str], workers: int, load: tuple[float
             "",
             "SB3 SAC on states (`benchmarks/dmc_experts.py`, one torch thread on one core of this CPU). "
             "Decisions: SAC steps (one update each); with an action repeat k each decision is held for k control "
-            "steps. Check: the accepted actor's mean over 10 fresh seeds during training; score: the table above "
-            "(registered env, seeds 0-9).",
+            "steps. Check: the shipped actor's mean over fresh seeds during training (the first actor to pass the "
+            "accept bar, else the best-checked one); score: the table above (the registered env).",
             "",
             "| task | aim | score | check | decisions | action repeat | control steps | training wall time | stop |",
             "|---|---|---|---|---|---|---|---|---|",

@@ -22,7 +22,7 @@ from __future__ import annotations
 import io
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,11 @@ CAMERA_PREFIX = "observation.images."
 
 
 def _camera_name(key: str) -> str:
-    return key[len(CAMERA_PREFIX) :] if key.startswith(CAMERA_PREFIX) else key
+    """``observation.images.top`` -> ``top``; ``observation.image`` (one camera, as in pusht) -> ``image``."""
+    for prefix in (CAMERA_PREFIX, "observation."):
+        if key.startswith(prefix):
+            return key[len(prefix) :]
+    return key
 
 
 class LeRobotFolder:
@@ -74,6 +78,7 @@ class LeRobotFolder:
         self._pq = require("pyarrow.parquet", EXTRA)
         self.episodes = self._episode_rows()
         self._table_cache: tuple[Path, Any] | None = None
+        self.columns: list[str] | None = None  # Parquet columns to read (None: all); set by the importer
 
     def _episode_rows(self) -> list[dict[str, Any]]:
         if self.version.startswith("v2"):
@@ -85,14 +90,20 @@ class LeRobotFolder:
             files = sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
             if not files:
                 raise ValueError(f"{self.root}: a LeRobot v3.0 dataset needs meta/episodes/chunk-*/file-*.parquet")
-            rows = [row for f in files for row in self._pq.read_table(f).to_pylist()]
+            rows = []
+            for f in files:  # only the locating columns: the per-feature stats/* columns can be many
+                names = self._pq.read_schema(f).names
+                wanted = [n for n in names if n in ("episode_index", "length") or n.startswith(("data/", "videos/"))]
+                rows += self._pq.read_table(f, columns=wanted).to_pylist()
         return sorted(rows, key=lambda r: int(r["episode_index"]))
 
     def _read(self, path: Path) -> Any:
         if self._table_cache is None or self._table_cache[0] != path:
             if not path.is_file():
                 raise FileNotFoundError(f"LeRobot dataset {self.root}: {path} is missing")
-            self._table_cache = (path, self._pq.read_table(path))
+            names = self._pq.read_schema(path).names
+            wanted = None if self.columns is None else [c for c in names if c in self.columns]
+            self._table_cache = (path, self._pq.read_table(path, columns=wanted))
         return self._table_cache[1]
 
     def frames_table(self, row: dict[str, Any]) -> dict[str, list[Any]]:
@@ -115,18 +126,31 @@ class LeRobotFolder:
         order = np.argsort(columns["frame_index"], kind="stable")
         return {key: [values[i] for i in order] for key, values in columns.items()}
 
-    def camera_frames(self, key: str, row: dict[str, Any], columns: dict[str, list[Any]]) -> np.ndarray:
-        """uint8 (N, H, W, 3): camera ``key`` at each of the episode's frames."""
+    def _image_bytes(self, cell: Any, key: str) -> bytes:
+        if isinstance(cell, (bytes, bytearray)):
+            return bytes(cell)
+        if isinstance(cell, dict) and cell.get("bytes") is not None:
+            return cell["bytes"]
+        path = cell.get("path") if isinstance(cell, dict) else None
+        if path:  # not embedded: a path as recorded (absolute), or one relative to the dataset
+            for candidate in (Path(path), self.root / path):
+                if candidate.is_file():
+                    return candidate.read_bytes()
+            raise FileNotFoundError(f"LeRobot dataset {self.root}: the image {path} of {key!r} is missing")
+        raise ValueError(f"LeRobot dataset {self.root}: a {key!r} cell holds neither image bytes nor a path")
+
+    def camera_frames(
+        self, key: str, row: dict[str, Any], columns: dict[str, list[Any]], block: int = 256
+    ) -> Iterator[np.ndarray]:
+        """Camera ``key`` at the episode's frames, uint8 (n, H, W, 3) blocks of up to ``block`` frames in order."""
         if self.features[key]["dtype"] == "image":
             from PIL import Image
 
-            def decode(cell: Any) -> np.ndarray:
-                data = cell["bytes"] if isinstance(cell, dict) else cell
-                if data is None:  # an image stored by path beside the dataset
-                    data = (self.root / cell["path"]).read_bytes()
-                return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
-
-            return np.stack([decode(cell) for cell in columns[key]])
+            cells = columns[key]
+            for begin in range(0, len(cells), block):
+                images = [Image.open(io.BytesIO(self._image_bytes(c, key))) for c in cells[begin : begin + block]]
+                yield np.stack([np.asarray(image.convert("RGB")) for image in images])
+            return
         from ..trainer.video import VideoFolder
 
         episode = int(row["episode_index"])
@@ -135,6 +159,10 @@ class LeRobotFolder:
             path = self.root / self.info["video_path"].format(episode_chunk=chunk, video_key=key, episode_index=episode)
             start = 0.0
         else:
+            if f"videos/{key}/from_timestamp" not in row:
+                raise ValueError(
+                    f"LeRobot dataset {self.root}: meta/episodes has no videos/{key}/* columns for episode {episode}"
+                )
             chunk, file = int(row[f"videos/{key}/chunk_index"]), int(row[f"videos/{key}/file_index"])
             path = self.root / self.info["video_path"].format(video_key=key, chunk_index=chunk, file_index=file)
             start = float(row[f"videos/{key}/from_timestamp"])
@@ -143,7 +171,8 @@ class LeRobotFolder:
         video = VideoFolder(path)
         fps = video.fps(0)
         indices = np.rint((start + np.asarray(columns["timestamp"], np.float64)) * fps).astype(np.int64)
-        return video.read(0, indices)
+        for begin in range(0, len(indices), block):
+            yield video.read(0, indices[begin : begin + block])
 
 
 def _square(frames: np.ndarray, size: int | None) -> np.ndarray:
@@ -191,6 +220,8 @@ def import_lerobot(
     """
     if size is not None and (isinstance(size, bool) or not isinstance(size, int) or size < 1):
         raise ValueError(f"size={size!r} must be a positive int (pixels) or None for the cameras' own size")
+    if isinstance(cameras, str):
+        raise TypeError(f"cameras={cameras!r}: pass a list of camera keys or names, e.g. [{cameras!r}]")
     folder = LeRobotFolder(dataset)
     by_name = {_camera_name(k): k for k in folder.cameras}
     if cameras is None:
@@ -209,10 +240,26 @@ def import_lerobot(
         if k.startswith("observation.") and k not in folder.cameras and f.get("dtype") not in ("string", "bool")
     ]
     has_success = "next.success" in folder.features
+    optional = ["observation.state", "next.reward", "next.success", "next.done"]
+    folder.columns = ["frame_index", "episode_index", "timestamp", "action", *state_keys, *optional, *keys]
     first_view: View | None = None  # the first camera's view, recorded as the file's camera and size
     with DemoWriter(out, overwrite=overwrite) as writer:
         for row in folder.episodes:
             columns = folder.frames_table(row)
+            required = [
+                "action",
+                "timestamp",
+                *state_keys,
+                *(k for k in keys if folder.features[k]["dtype"] == "image"),
+            ]
+            missing = [k for k in required if k not in columns] + (
+                ["next.success"] if has_success and "next.success" not in columns else []
+            )
+            if missing:
+                raise ValueError(
+                    f"LeRobot dataset {folder.root}: meta/info.json lists {missing} but the data of episode "
+                    f"{row['episode_index']} has no such column"
+                )
             frames = len(columns["frame_index"])
             if frames < 2:
                 raise ValueError(
@@ -230,7 +277,8 @@ def import_lerobot(
             )
             pixels: dict[View, np.ndarray] = {}
             for key in keys:
-                square = _square(folder.camera_frames(key, row, columns), size)
+                # Block by block, so only the cropped (and resized) frames of an episode are held at once.
+                square = np.concatenate([_square(block, size) for block in folder.camera_frames(key, row, columns)])
                 view = (_camera_name(key), square.shape[1])
                 pixels[view] = square
                 first_view = first_view or view
@@ -258,9 +306,13 @@ def import_lerobot(
                     pixels=pixels,
                 )
             )
+        kwargs: dict[str, Any] = {}
+        if first_view is not None:
+            # A LeRobot camera name is no camera of a registered env: record it only when no env is named.
+            kwargs = {"image_size": first_view[1]} | ({} if env_id else {"camera": first_view[0]})
         meta = DemoMeta(
             env_id=env_id,
-            env_kwargs={"image_size": first_view[1], "camera": first_view[0]} if first_view else {},
+            env_kwargs=kwargs,
             suite="",
             expert=f"lerobot ({folder.info.get('robot_type') or 'unknown robot'})",
             source=f"lerobot:{folder.root.name} (format {folder.version}, {folder.fps:g} fps)",

@@ -63,8 +63,8 @@ class StudyConfig:
     workers: int | None = None
     """Processes for demo collection and rendering (default: one per core)."""
     threads: int | None = None
-    """torch intra-op threads of this process (default: torch's, one per core). On a CPU that also runs
-    other jobs use 1: torch's threads then wait on each other and a post-training step ran 15x slower here."""
+    """torch intra-op threads (default: torch's, one per core), set for the whole process. On a CPU that also
+    runs other jobs use 1: torch's threads then wait on each other and a post-training step ran 15x slower here."""
     out_dir: str = "runs/study"
     """Where demos, clips, encoders, BC runs and the results go; a rerun reuses what is there."""
     progress: bool = True
@@ -88,7 +88,8 @@ class StudyConfig:
             raise ValueError(f"StudyConfig.conditions={self.conditions!r}: use some of {CONDITIONS}")
         if len(set(self.conditions)) != len(self.conditions):
             raise ValueError(f"StudyConfig.conditions={self.conditions!r} repeats a condition")
-        if self.threads is not None and (isinstance(self.threads, bool) or self.threads < 1):
+        bad = isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1
+        if self.threads is not None and bad:
             raise ValueError(f"StudyConfig.threads={self.threads!r}: give an int >= 1, or None for torch's default")
 
 

@@ -112,6 +112,7 @@ def test_experts(tmp_path):
     record = json.loads(out.read_text())
     rows = {r["env_id"]: r for r in record["results"]}
     assert list(rows) == ["SparkGym/Metaworld-reach-v0", "SparkGym/DMC-walker-stand-v0"]
+    assert rows["SparkGym/Metaworld-reach-v0"]["kept"] and "kept" not in rows["SparkGym/DMC-walker-stand-v0"]
     reach = rows["SparkGym/Metaworld-reach-v0"]
     assert reach["episodes"] == 1 and 0.0 <= reach["success_rate"] <= 1.0
     if reach["success_rate"]:
@@ -128,7 +129,7 @@ def test_experts(tmp_path):
     assert any(note.startswith("SparkGym/DMC-humanoid-run-v0: no expert") for note in record["machine"]["skipped"])
     md = out.with_suffix(".md").read_text()
     assert "| SparkGym/Metaworld-reach-v0 | 1 |" in md and "| walker-stand | >= 0.9 |" in md
-    assert "| SparkGym/DMC-humanoid-run-v0 | " not in md
+    assert "| SparkGym/DMC-humanoid-run-v0 | " not in md and "were kept from an earlier run" in md
 
 
 def test_bc_speed(tmp_path):

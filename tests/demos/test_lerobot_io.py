@@ -17,7 +17,7 @@ pq = pytest.importorskip("pyarrow.parquet")
 av = pytest.importorskip("av")
 Image = pytest.importorskip("PIL.Image")
 
-from spark_gym.demos import DemoFile, import_lerobot, load_demos  # noqa: E402
+from spark_gym.demos import DemoFile, import_lerobot, load_demos, read_meta  # noqa: E402
 
 FPS = 10
 LENGTHS = (5, 7)
@@ -155,7 +155,9 @@ def write_v30(root: Path) -> Path:
     pq.write_table(table(list(enumerate(EPISODES)), 0), data)
     # One video holds both episodes back to back; each episode's rows say where its frames start.
     frames = np.concatenate([ep["observation.images.top"] for ep in EPISODES])
-    write_video(root / "videos/observation.images.top/chunk-000/file-000.mp4", frames, "libsvtav1")
+    # AV1 is LeRobot's default codec; a PyAV build without the SVT-AV1 encoder still tests the layout with H.264.
+    codec = "libsvtav1" if "libsvtav1" in av.codecs_available else "libx264"
+    write_video(root / "videos/observation.images.top/chunk-000/file-000.mp4", frames, codec)
     rows, start = [], 0
     for e, n in enumerate(LENGTHS):
         key = "videos/observation.images.top"
@@ -200,18 +202,49 @@ def test_import_gives_steps_states_rewards_success_and_frames(dataset, tmp_path)
         meta = file.meta
         assert sorted(file.views) == [("top", H), ("wrist", 32)] and not file.has_sim_states
     assert meta.env_id == "SparkGym/Metaworld-reach-v0" and meta.has_success and meta.episodes_tried == 2
-    assert meta.env_kwargs == {"image_size": H, "camera": "top"}
+    assert meta.env_kwargs == {"image_size": H}  # "top" is no camera of the named env
     assert meta.source.startswith("lerobot:") and "test-arm" in meta.expert
 
 
 def test_cameras_and_size(dataset, tmp_path):
     out = import_lerobot(dataset, tmp_path / "small.hdf5", cameras=["observation.images.top"], size=24)
+    assert read_meta(out).env_kwargs == {"image_size": 24, "camera": "top"}  # no env named: the camera is recorded
     first = load_demos(out)[0]
     assert list(first.pixels) == [("top", 24)] and first.pixels[("top", 24)].shape == (LENGTHS[0], 24, 24, 3)
     np.testing.assert_allclose(first.pixels[("top", 24)][:, 4:-4, 4:-4].mean(axis=(1, 2, 3)),
                                [level(0, f) for f in range(LENGTHS[0])], atol=4)  # fmt: skip
     none = load_demos(import_lerobot(dataset, tmp_path / "states.hdf5", cameras=[]))
     assert all(not e.pixels for e in none) and none[1].actions.shape == (LENGTHS[1] - 1, 2)
+
+
+def test_minimal_dataset_without_rewards_and_with_images_stored_by_path(tmp_path):
+    # pusht-style: one camera called observation.image, no next.* columns; images as files beside the dataset.
+    root = tmp_path / "minimal"
+    (root / "meta").mkdir(parents=True)
+    (root / "images").mkdir()
+    features = {key: FEATURES[key] for key in ("observation.state", "action", "timestamp", "frame_index",
+                                                  "episode_index", "index", "task_index")}  # fmt: skip
+    features["observation.image"] = {"dtype": "image", "shape": [32, 32, 3], "names": None}
+    spec = info("v2.0", "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet", None)
+    (root / "meta" / "info.json").write_text(json.dumps({**spec, "features": features}))
+    (root / "meta" / "episodes.jsonl").write_text(json.dumps({"episode_index": 0, "length": 4}) + "\n")
+    source = EPISODES[1]
+    for f in range(4):
+        Image.fromarray(source["observation.images.wrist"][f]).save(root / "images" / f"{f}.png")
+    rows = {"observation.state": source["observation.state"][:4].tolist(), "action": source["action"][:4].tolist(),
+            "observation.image": [{"bytes": None, "path": f"images/{f}.png"} for f in range(4)],
+            "timestamp": [f / FPS for f in range(4)], "frame_index": list(range(4)), "episode_index": [0] * 4,
+            "index": list(range(4)), "task_index": [0] * 4}  # fmt: skip
+    (root / "data" / "chunk-000").mkdir(parents=True)
+    pq.write_table(pa.table(rows), root / "data/chunk-000/episode_000000.parquet")
+    (episode,) = load_demos(import_lerobot(root, tmp_path / "m.hdf5"))
+    assert episode.length == 3 and episode.successes is None and episode.truncated and not episode.terminated
+    np.testing.assert_array_equal(episode.rewards, np.zeros(3))
+    np.testing.assert_array_equal(episode.pixels[("image", 32)], source["observation.images.wrist"][:4])
+    assert not read_meta(tmp_path / "m.hdf5").has_success
+    (root / "images" / "2.png").unlink()
+    with pytest.raises(FileNotFoundError, match=r"the image images/2\.png of 'observation\.image' is missing"):
+        import_lerobot(root, tmp_path / "m2.hdf5")
 
 
 def test_bad_input(tmp_path):
@@ -222,11 +255,18 @@ def test_bad_input(tmp_path):
         import_lerobot(root, tmp_path / "x.hdf5", cameras=["top", "side"])
     with pytest.raises(ValueError, match="size=0 must be a positive int"):
         import_lerobot(root, tmp_path / "x.hdf5", size=0)
+    with pytest.raises(TypeError, match=r"pass a list of camera keys or names, e\.g\. \['top'\]"):
+        import_lerobot(root, tmp_path / "x.hdf5", cameras="top")
+    spec = json.loads((root / "meta/info.json").read_text())
+    listed = {**spec, "features": {**spec["features"], "observation.velocity": {"dtype": "float32", "shape": [3]}}}
+    (root / "meta/info.json").write_text(json.dumps(listed))
+    with pytest.raises(ValueError, match=r"lists \['observation\.velocity'\] but the data of episode 0 has no"):
+        import_lerobot(root, tmp_path / "x.hdf5")
+    (root / "meta/info.json").write_text(json.dumps(spec))
     (root / "videos/chunk-000/observation.images.top/episode_000001.mp4").unlink()
     with pytest.raises(FileNotFoundError, match=r"episode_000001\.mp4 of 'observation\.images\.top' is missing"):
         import_lerobot(root, tmp_path / "x.hdf5")
     assert not (tmp_path / "x.hdf5").exists() and not list(tmp_path.glob(".x.hdf5*"))  # nothing half-written
-    spec = json.loads((root / "meta/info.json").read_text())
     (root / "meta/info.json").write_text(json.dumps({**spec, "codebase_version": "v1.6"}))
     with pytest.raises(ValueError, match=r"LeRobot format 'v1\.6'; spark-gym reads v2\.0, v2\.1, v3\.0"):
         import_lerobot(root, tmp_path / "x.hdf5")

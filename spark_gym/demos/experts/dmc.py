@@ -189,8 +189,8 @@ class DMCExpert(Expert):
     The state is recomputed from the simulator (``env.dmc.task.get_observation(env.dmc.physics)``
     flattened in ``env.state_keys`` order), the same vector as the env's latest ``info["state"]``.
     An actor trained with an action repeat k (``"action_repeat"`` in its ``.json``) decides at control
-    steps 0, k, 2k, ... of an episode (read from the physics clock) and holds that action in between,
-    so it sees the states it was trained on.
+    steps 0, k, 2k, ... of an episode (read from the physics clock) and holds that noiseless action in
+    between, so it sees the states it was trained on (``act()`` adds fresh noise at every control step).
 
     Args:
         env: the unwrapped env (``gym.make("SparkGym/DMC-walker-stand-v0").unwrapped``).
