@@ -68,7 +68,7 @@ def test_a_rerun_reuses_demos_encoders_and_finished_bc_runs(study):
     threads = torch.get_num_threads()
     try:
         again = run_study(replace(tiny(out), threads=1))
-        assert again["machine"]["torch_threads"] == 1
+        assert again["meta"]["machine"]["torch_threads"] == 1 and again["meta"]["config"]["threads"] == 1
     finally:
         torch.set_num_threads(threads)
     assert again["runs"] == record["runs"]
