@@ -208,6 +208,16 @@ class DMCPixelEnv(PixelTaskEnv):
         if task not in tasks:
             raise unknown_name(f"{domain} task of dm_control.suite.BENCHMARKING", task, tasks, "task")
 
+    def observed_state(self) -> np.ndarray:
+        """The latest ``info["state"]`` (float64 (k,)): dm_control's observation as the last reset or step made it.
+
+        Recomputing it from the physics later is not the same for touch sensors (finger): rendering runs
+        ``mj_forward``, which recomputes contact forces, and with them ``sensordata``, at the current state.
+        """
+        if self._timestep is None:
+            raise RuntimeError("observed_state: call reset() first")
+        return self._flat_state(self._timestep.observation)
+
     def _flat_state(self, observation: Any) -> np.ndarray:
         # Keys by the spec's order, not the dict's, so the layout is the one state_keys documents.
         return np.concatenate([np.asarray(observation[key], np.float64).ravel() for key in self.state_keys])

@@ -146,6 +146,25 @@ def test_expert_holds_its_action_for_the_trained_action_repeat(make, tmp_path):
     assert not np.array_equal(actor(info["state"]), first)
 
 
+def test_expert_state_is_the_observed_state_through_contacts(make):
+    # finger's touch sensors: re-reading them from the physics after a render (mj_forward) gives other values.
+    if not (WEIGHTS_DIR / "dmc-finger-spin.npz").exists():
+        pytest.skip("no committed weights for finger-spin")
+    env = make("finger", "spin")
+    expert = DMCExpert(env)
+    _, info = env.reset(seed=0)
+    expert.reset()
+    touch = env.state_slices["touch"]
+    touched = 0
+    for _ in range(40):
+        np.testing.assert_array_equal(expert.state(), info["state"])
+        _, _, _, _, info = env.step(expert.act())
+        touched += bool(np.any(info["state"][touch]))
+    assert touched >= 5  # the finger was on the spinner: the case that differed
+    with pytest.raises(RuntimeError, match="call reset"):
+        DMCExpert(make("finger", "spin")).state()
+
+
 @pytest.mark.slow
 def test_training_script_trains_resumes_and_skips(tmp_path):
     pytest.importorskip("stable_baselines3")

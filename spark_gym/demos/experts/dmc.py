@@ -186,8 +186,7 @@ class DMCStateEnv(gym.Env):
 class DMCExpert(Expert):
     """The learned expert of a ``SparkGym/DMC-<domain>-<task>-v0`` env: a SAC actor on the flat state.
 
-    The state is recomputed from the simulator (``env.dmc.task.get_observation(env.dmc.physics)``
-    flattened in ``env.state_keys`` order), the same vector as the env's latest ``info["state"]``.
+    The state is the env's latest ``info["state"]`` (``env.observed_state()``), as in training.
     An actor trained with an action repeat k (``"action_repeat"`` in its ``.json``) decides at control
     steps 0, k, 2k, ... of an episode (read from the physics clock) and holds that noiseless action in
     between, so it sees the states it was trained on (``act()`` adds fresh noise at every control step).
@@ -247,9 +246,9 @@ class DMCExpert(Expert):
         return round(float(dmc.physics.data.time) / dmc.control_timestep())
 
     def state(self) -> np.ndarray:
-        """The env's current flat state, float64 (k,), equal to its latest ``info["state"]``."""
-        dmc = self.env.dmc
-        return flat_state(dmc.task.get_observation(dmc.physics), self.env.state_keys)
+        """The env's latest flat state, float64 (k,): its latest ``info["state"]``, the vector the actor was
+        trained on (recomputing it from the physics after a render gives other touch readings)."""
+        return self.env.observed_state()
 
     def expert_action(self) -> np.ndarray:
         """The actor's deterministic action, float32 (m,) (held over ``action_repeat`` control steps)."""
