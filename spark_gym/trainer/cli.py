@@ -12,8 +12,9 @@ from .config import SparkConfig
 
 @dataclass
 class TrainCommand:
-    """Post-train an encoder with SPARK (L_DA + alpha * L_R), or a Table 6 baseline (--objective mae|siammae), on
-    videos, frame arrays or rollouts."""
+    """Post-train an encoder with SPARK (L_DA + alpha * L_R), or a Table 6 baseline (--objective mae|siammae), or
+    pretrain one from scratch with a Table 4 method (--objective dino|mocov3|simclr|mae|siammae from a *-random
+    preset), on videos, frame arrays or rollouts."""
 
     config: SparkConfig = field(default_factory=SparkConfig)
     dry_run: bool = False
@@ -44,7 +45,7 @@ def plan(cfg: SparkConfig) -> dict:
     from .objective import build_model
     from .train import Dist, build_data
 
-    model = build_model(load_encoder(cfg.encoder), cfg.objective, cfg.loss)
+    model = build_model(load_encoder(cfg.encoder), cfg.objective, cfg.loss, cfg.ssl)
     dataset, step_plan = build_data(cfg, Dist())
     flops = model.flops_per_sample()
     return {

@@ -10,7 +10,8 @@ from typing import Any
 
 from .data import PairSampling
 from .model import SparkLossConfig
-from .objective import check_objective
+from .objective import SSL_OBJECTIVES, check_objective, check_views
+from .ssl import SSLConfig
 
 PRECISIONS = ("fp32", "bf16")
 
@@ -22,8 +23,9 @@ class SparkConfig:
     encoder: str = "vit-tiny-random"
     """Encoder to adapt: a preset, ``hf:<id or dir>`` or a saved encoder directory."""
     objective: str = "spark"
-    """``spark`` (the paper's L_DA + alpha L_R), or the Table 6 baselines ``mae`` (masked autoencoding of x_t) and
-    ``siammae`` (predict the masked x_{t+k} from x_t); same data, optimiser and schedule."""
+    """``spark`` (the paper's L_DA + alpha L_R), the Table 6 baselines ``mae`` (masked autoencoding of x_t) and
+    ``siammae`` (predict the masked x_{t+k} from x_t), or the Table 4 pretraining methods ``dino``, ``mocov3`` and
+    ``simclr`` (``ssl``); same data, optimiser and schedule."""
     data: list[str] = field(default_factory=list)
     """Video folders (Kinetics layout or any tree), list files (one video path per line), .npz / .h5 frame arrays
     or folders of them, or ``<scheme>:<spec>`` for a source registered with ``register_source`` (e.g. env
@@ -36,6 +38,8 @@ class SparkConfig:
     """Pair sampling: offsets (frames at 30 fps), repeated sampling, crop."""
     loss: SparkLossConfig = field(default_factory=SparkLossConfig)
     """Objective and decoder: visible ratio r, alpha, distances, decoder size, trainable blocks."""
+    ssl: SSLConfig = field(default_factory=SSLConfig)
+    """The self-supervised objectives (dino, mocov3, simclr): views, heads, temperatures, momentum, multi-crop."""
     batch_size: int = 64
     """Pairs per optimizer step, over all processes (the paper: 1536). Must be a multiple of
     sampling.repeats x world size."""
@@ -91,6 +95,7 @@ class SparkConfig:
     def validate(self, world_size: int = 1) -> None:
         """Raise ``ValueError`` naming the field, the value and the fix."""
         check_objective(self.objective)
+        check_views(self.objective, self.ssl)
         if self.compile is not None:
             import torch._dynamo
 
@@ -130,6 +135,7 @@ class SparkConfig:
             "encoder": self.encoder,
             "objective": self.objective,
             "loss": dataclasses.asdict(self.loss),
+            **({"ssl": dataclasses.asdict(self.ssl)} if self.objective in SSL_OBJECTIVES else {}),
             "sampling": dataclasses.asdict(self.sampling),
             "batch_size": self.batch_size,
             "seed": self.seed,

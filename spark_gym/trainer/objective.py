@@ -9,8 +9,10 @@ Objectives (``SparkConfig.objective``):
 * ``"siammae"``: correspondence post-training, SiamMAE-style: predict the masked future frame's pixels from its few
   visible patches and the whole past frame through a cross-attention decoder
   (:class:`~spark_gym.trainer.baselines.SiamMAEModel`), the other Table 6 baseline.
+* ``"dino"``, ``"mocov3"``, ``"simclr"``: the self-supervised methods of Table 4 (:mod:`spark_gym.trainer.ssl`),
+  for pretraining from scratch; with ``"mae"`` and ``"siammae"`` from a random-weight preset they are Table 4's rows.
 
-All three take the same ``(x_t, x_{t+k})`` pairs, optimiser and schedule, so they differ only in what is learned.
+All take the same ``(x_t, x_{t+k})`` pairs, optimiser and schedule, so they differ only in what is learned.
 """
 
 from __future__ import annotations
@@ -25,8 +27,10 @@ from spark_gym.encoders import SparkEncoder
 
 if TYPE_CHECKING:
     from .model import SparkLossConfig
+    from .ssl import SSLConfig
 
-OBJECTIVES = ("spark", "mae", "siammae")
+OBJECTIVES = ("spark", "mae", "siammae", "dino", "mocov3", "simclr")
+SSL_OBJECTIVES = ("dino", "mocov3", "simclr")
 # Parameters of the backends' models that the encoder contract never runs (ViT's pooler, DINOv2's mask token for
 # iBOT): they would sit in the optimizer without gradients, so they are frozen.
 _UNUSED = ("pooler.", "embeddings.mask_token")
@@ -39,7 +43,8 @@ def check_objective(objective: str) -> str:
     if objective not in OBJECTIVES:
         raise ValueError(
             f"objective={objective!r} is unknown; use one of {', '.join(map(repr, OBJECTIVES))} ('spark' is the "
-            "paper's method, 'mae' and 'siammae' its Table 6 post-training baselines)"
+            "paper's method, 'mae' and 'siammae' its Table 6 post-training baselines, 'dino', 'mocov3' and 'simclr' "
+            "with them its Table 4 pretraining methods)"
         )
     return objective
 
@@ -50,7 +55,8 @@ class PostTrainingObjective(nn.Module):
     Args:
         encoder: the encoder to adapt (f_theta), used in place; ``requires_grad`` is set per ``cfg.trainable``.
         cfg: the objective's hyper-parameters.
-        num_visible: K, the visible patches of each masked frame (1 <= K <= N - 1).
+        num_visible: K, the visible patches of each masked frame (1 <= K <= N - 1); ``None`` for objectives that
+            mask nothing (the self-supervised ones).
         what: how K was computed, for the error when it is out of range (e.g. ``"visible_ratio=0.1 gives K = ..."``).
 
     Attributes:
@@ -62,10 +68,10 @@ class PostTrainingObjective(nn.Module):
     name: ClassVar[str] = ""
     decoder: nn.Module
 
-    def __init__(self, encoder: SparkEncoder, cfg: SparkLossConfig, num_visible: int, what: str) -> None:
+    def __init__(self, encoder: SparkEncoder, cfg: SparkLossConfig, num_visible: int | None, what: str) -> None:
         super().__init__()
         num_patches = encoder.num_patches
-        if not 0 < num_visible < num_patches:
+        if num_visible is not None and not 0 < num_visible < num_patches:
             raise ValueError(
                 f"{what} = {num_visible} visible patches of N = {num_patches}; K must be between 1 and "
                 f"N - 1 = {num_patches - 1}: use a ratio that leaves at least one patch visible and one masked"
@@ -100,6 +106,14 @@ class PostTrainingObjective(nn.Module):
     @property
     def device(self) -> torch.device:
         return self.encoder.device
+
+    def after_step(self, step: int, total_steps: int) -> None:
+        """Called by the trainer after optimizer step ``step`` (1-based) of ``total_steps``: momentum encoders update
+        here."""
+
+    def result_encoder(self) -> SparkEncoder:
+        """The encoder a run saves (f_theta; DINO's teacher)."""
+        return self.encoder
 
     def set_checkpointing(self, enabled: bool) -> None:
         """Activation checkpointing in f_theta's blocks and the decoder's: recompute activations in the backward
@@ -139,23 +153,31 @@ class PostTrainingObjective(nn.Module):
         return visible_idx, masked_idx
 
     # -- bookkeeping -----------------------------------------------------------------------------
+    def heads(self) -> list[nn.Module]:
+        """The trained modules besides f_theta: the decoder (the self-supervised objectives: their heads)."""
+        return [self.decoder]
+
+    def fixed_modules(self) -> list[nn.Module]:
+        """Copies that are never optimised: SPARK's frozen f_theta0, the momentum encoders (empty otherwise)."""
+        frozen = getattr(self, "frozen", None)
+        return [] if frozen is None else [frozen]
+
     def trainable_parameters(self) -> list[nn.Parameter]:
-        """The parameters to optimise: f_theta's trainable ones, then all of the decoder's (never a frozen copy's)."""
+        """The parameters to optimise: f_theta's trainable ones, then the heads' (never a fixed copy's)."""
         params = [p for p in self.encoder.parameters() if p.requires_grad]
-        return params + [p for p in self.decoder.parameters() if p.requires_grad]
+        return params + [p for head in self.heads() for p in head.parameters() if p.requires_grad]
 
     def num_parameters(self) -> dict[str, int]:
-        """Parameter counts: ``encoder_total``, ``encoder_trainable``, ``frozen`` (0 without a frozen copy),
-        ``decoder``, and ``trainable`` (what :meth:`trainable_parameters` holds)."""
+        """Parameter counts: ``encoder_total``, ``encoder_trainable``, ``frozen`` (the fixed copies, 0 without one),
+        ``decoder`` (the heads), and ``trainable`` (what :meth:`trainable_parameters` holds)."""
         encoder_trainable = sum(p.numel() for p in self.encoder.parameters() if p.requires_grad)
-        decoder = sum(p.numel() for p in self.decoder.parameters())
-        frozen = getattr(self, "frozen", None)
+        heads = sum(p.numel() for head in self.heads() for p in head.parameters())
         return {
             "encoder_total": sum(p.numel() for p in self.encoder.parameters()),
             "encoder_trainable": encoder_trainable,
-            "frozen": 0 if frozen is None else sum(p.numel() for p in frozen.parameters()),
-            "decoder": decoder,
-            "trainable": encoder_trainable + decoder,
+            "frozen": sum(p.numel() for module in self.fixed_modules() for p in module.parameters()),
+            "decoder": heads,
+            "trainable": encoder_trainable + heads,
         }
 
     def flops_per_sample(self) -> int:
@@ -166,6 +188,17 @@ class PostTrainingObjective(nn.Module):
         """FLOPs of one sample's training step: the backward pass costs about twice the forward of every part that
         needs gradients (all of them here; SPARK's frozen copy runs forward only)."""
         return 3 * self.flops_per_sample()
+
+
+def check_views(objective: str, ssl: SSLConfig | None) -> None:
+    """``ValueError`` when ``ssl.views`` does not fit ``objective``: SPARK and SiamMAE predict x_(t+k) from x_t, so
+    they need frame pairs (MAE reads x_t alone whatever the views; the self-supervised objectives take either)."""
+    if ssl is not None and objective in ("spark", "siammae") and ssl.views != "pair":
+        raise ValueError(
+            f"SSLConfig.views={ssl.views!r} does not fit objective={objective!r}, which predicts x_(t+k) from x_t and "
+            "so needs frame pairs: use views='pair', or a single-frame objective ('mae', or 'dino', 'mocov3', "
+            "'simclr' with views='frame')"
+        )
 
 
 def last_blocks(trainable: str) -> int | None:
@@ -180,9 +213,18 @@ def last_blocks(trainable: str) -> int | None:
     return int(match.group(1))
 
 
-def build_model(encoder: SparkEncoder, objective: str, cfg: SparkLossConfig) -> PostTrainingObjective:
-    """The model of ``objective`` (one of ``OBJECTIVES``) around ``encoder``."""
+def build_model(
+    encoder: SparkEncoder, objective: str, cfg: SparkLossConfig, ssl: SSLConfig | None = None
+) -> PostTrainingObjective:
+    """The model of ``objective`` (one of ``OBJECTIVES``) around ``encoder``; ``ssl`` configures the
+    self-supervised objectives (``check_views`` says which views fit which objective)."""
     check_objective(objective)
+    check_views(objective, ssl)
+    if objective in SSL_OBJECTIVES:
+        from .ssl import DINOModel, MoCoV3Model, SimCLRModel
+
+        model_cls = {"dino": DINOModel, "mocov3": MoCoV3Model, "simclr": SimCLRModel}[objective]
+        return model_cls(encoder, cfg, ssl)
     if objective == "spark":
         from .model import SparkModel
 

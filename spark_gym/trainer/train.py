@@ -9,6 +9,7 @@ the same update as one process with the same global batch.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -28,7 +29,7 @@ from spark_gym.errors import require
 from . import checkpoint as ckpt
 from .config import SparkConfig
 from .data import PairDataset
-from .objective import PostTrainingObjective, build_model
+from .objective import SSL_OBJECTIVES, PostTrainingObjective, build_model
 from .sources import build_source
 
 
@@ -155,11 +156,11 @@ def build_scheduler(optimizer: torch.optim.Optimizer, cfg: SparkConfig) -> torch
 def _global_masks(
     model: PostTrainingObjective, cfg: SparkConfig, step: int, rows: np.ndarray
 ) -> tuple[torch.Tensor, ...]:
-    """The visible/masked patch indices of this process's pairs, drawn for the whole global batch."""
+    """This process's rows of the per-sample random draws (visible/masked patch indices; the self-supervised
+    objectives' augmentation uniforms), drawn for the whole global batch."""
     generator = torch.Generator().manual_seed(cfg.seed * 1_000_003 + step)
-    visible, masked = model.sample_masks(cfg.batch_size, generator)
     index = torch.as_tensor(rows, dtype=torch.long)
-    return visible[index], masked[index]
+    return tuple(draw[index] for draw in model.sample_masks(cfg.batch_size, generator))
 
 
 def _rng_state() -> dict[str, Any]:
@@ -187,7 +188,7 @@ def train(cfg: SparkConfig) -> TrainResult:
     out = Path(cfg.out_dir)
     folder = out / "checkpoints"
     torch.manual_seed(cfg.seed)
-    model = build_model(load_encoder(cfg.encoder, device=device), cfg.objective, cfg.loss).to(device)
+    model = build_model(load_encoder(cfg.encoder, device=device), cfg.objective, cfg.loss, cfg.ssl).to(device)
     model.set_checkpointing(cfg.activation_checkpointing)
     optimizer = build_optimizer(model, cfg)
     scheduler = build_scheduler(optimizer, cfg)
@@ -229,9 +230,9 @@ def train(cfg: SparkConfig) -> TrainResult:
             batch = next(batches)
             frames = batch["frames"].to(device, non_blocking=True).flatten(0, 1)  # (pairs, 2, 3, S, S)
             first = (dist.rank * cfg.accum_steps + micro) * pairs_per_micro
-            visible, masked = _global_masks(model, cfg, step, np.arange(first, first + frames.shape[0]))
+            draws = _global_masks(model, cfg, step, np.arange(first, first + frames.shape[0]))
             with _autocast(cfg, device):
-                output = wrapped(frames[:, 0], frames[:, 1], masks=(visible.to(device), masked.to(device)))
+                output = wrapped(frames[:, 0], frames[:, 1], masks=tuple(d.to(device) for d in draws))
             (output.loss / cfg.accum_steps).backward()
             for key, value in {"loss": output.loss, **output.terms}.items():
                 totals[key] = totals.get(key, 0.0) + float(value.detach()) / cfg.accum_steps
@@ -246,6 +247,7 @@ def train(cfg: SparkConfig) -> TrainResult:
         optimizer.step()
         scheduler.step()
         done = step + 1
+        model.after_step(done, cfg.steps)
         if done % cfg.log_every == 0 or done == cfg.steps:
             now = time.perf_counter()
             entry = {
@@ -277,7 +279,7 @@ def train(cfg: SparkConfig) -> TrainResult:
     encoder_dir = out / "encoder"
     if dist.main:
         (out / "history.json").write_text(json.dumps(history, indent=1))
-        model.encoder.save_pretrained(
+        model.result_encoder().save_pretrained(
             encoder_dir,
             provenance={
                 "trainer": cfg.objective,
@@ -286,6 +288,7 @@ def train(cfg: SparkConfig) -> TrainResult:
                 "data": list(cfg.data),
                 "base": cfg.encoder,
                 "loss": {k: v for k, v in vars(cfg.loss).items()},
+                **({"ssl": dataclasses.asdict(cfg.ssl)} if cfg.objective in SSL_OBJECTIVES else {}),
             },
         )
     if dist.world > 1:

@@ -279,8 +279,8 @@ def test_wandb_missing_names_the_install(tmp_path, clips, monkeypatch):
 
 
 def test_bad_input(tmp_path, clips):
-    with pytest.raises(ValueError, match=r"objective='simclr' is unknown; use one of 'spark', 'mae', 'siammae'"):
-        train(config(tmp_path, clips, objective="simclr"))
+    with pytest.raises(ValueError, match=r"objective='byol' is unknown; use one of 'spark', 'mae', 'siammae', 'dino'"):
+        train(config(tmp_path, clips, objective="byol"))
     with pytest.raises(ValueError, match=r"data is empty"):
         train(config(tmp_path, clips, data=[]))
     with pytest.raises(ValueError, match=r"data path '.*nowhere' does not exist"):

@@ -1,0 +1,532 @@
+"""Self-supervised pretraining objectives of the paper's Table 4, as further objectives of the same trainer.
+
+* :class:`SimCLRModel` (``objective="simclr"``): NT-Xent between two views (Chen et al. 2020): encoder CLS ->
+  projection MLP -> L2-normalised z; every other view in the batch is a negative; temperature 0.1.
+* :class:`MoCoV3Model` (``"mocov3"``): MoCo v3 (Chen, Xie, He 2021): a projector and predictor on the encoder, a
+  momentum copy of encoder + projector as key encoder (momentum 0.99 -> 1, cosine), the symmetric contrastive loss
+  ``ctr(q1, k2) + ctr(q2, k1)`` with ``ctr = 2 tau CE(q k^T / tau)``, tau 0.2.
+* :class:`DINOModel` (``"dino"``): DINO (Caron et al. 2021): a student (encoder + DINO head with an L2-normalised
+  last layer) matches a momentum teacher's centred, sharpened output (teacher 0.04, student 0.1, centre momentum
+  0.9, teacher momentum 0.996 -> 1); two global views, optionally local views (multi-crop). The teacher is the
+  encoder a DINO run saves, as DINO evaluates it.
+
+Views: ``SSLConfig.views="pair"`` (default) takes view 1 from x_t and view 2 from x_{t+k} of the same clip (the
+paper's "pretrained on dynamic scenes, consecutive frames"); ``"frame"`` takes both from x_t. Each view is augmented
+by :func:`~spark_gym.trainer.views.augment` with uniforms the trainer draws per (seed, step), as it draws masks.
+
+``lightly`` has these losses, but ``lightly.loss`` imports torchvision, which does not import beside the pinned torch
+2.13 here; they are written from the papers' formulas and tested against hand computations.
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from spark_gym.encoders import SparkEncoder
+
+from .objective import PostTrainingObjective
+from .views import DRAWS, augment
+
+__all__ = [
+    "DINOHead",
+    "DINOModel",
+    "MoCoV3Model",
+    "SSLConfig",
+    "SSLOutput",
+    "SimCLRModel",
+    "cosine_momentum",
+    "dino_loss",
+    "ema_update",
+    "moco_loss",
+    "nt_xent",
+]
+
+VIEWS = ("pair", "frame")
+
+
+@dataclass
+class SSLConfig:
+    """Hyper-parameters of the self-supervised objectives (``None``: the method's paper default).
+
+    Attributes:
+        views: ``"pair"`` (views from x_t and x_{t+k}) or ``"frame"`` (both from x_t).
+        temperature: SimCLR's (0.1) or MoCo v3's (0.2) softmax temperature.
+        momentum: base momentum of the EMA copy, raised to 1 by a cosine over the run (MoCo v3 0.99, DINO 0.996).
+        hidden_dim: hidden width of the projection / prediction MLPs and of DINO's head.
+        proj_dim: output of the projector (SimCLR 128, MoCo v3 256) and DINO's bottleneck (256).
+        dino_out_dim: K, DINO's prototypes (the paper: 65536; smaller for small models).
+        teacher_temp, student_temp: DINO's sharpening temperatures.
+        center_momentum: DINO's centre EMA momentum.
+        local_crops: DINO's extra local views (multi-crop); they are resized to the encoder's input size, since the
+            encoder contract runs at one resolution, so each costs as much as a global view.
+        global_scale: crop area range of the two global views.
+        local_scale: crop area range of the local views.
+    """
+
+    views: str = "pair"
+    temperature: float | None = None
+    momentum: float | None = None
+    hidden_dim: int = 1024
+    proj_dim: int | None = None
+    dino_out_dim: int = 4096
+    teacher_temp: float = 0.04
+    student_temp: float = 0.1
+    center_momentum: float = 0.9
+    local_crops: int = 0
+    global_scale: tuple[float, float] = (0.25, 1.0)
+    local_scale: tuple[float, float] = (0.05, 0.25)
+
+    def __post_init__(self) -> None:
+        if self.views not in VIEWS:
+            raise ValueError(f"SSLConfig.views={self.views!r} is unknown; use 'pair' (x_t and x_(t+k)) or 'frame'")
+        for name in ("temperature", "teacher_temp", "student_temp"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ValueError(f"SSLConfig.{name}={value!r} must be > 0")
+        for name in ("momentum", "center_momentum"):
+            value = getattr(self, name)
+            if value is not None and not 0 <= value <= 1:
+                raise ValueError(f"SSLConfig.{name}={value!r} must lie in [0, 1]")
+        for name in ("hidden_dim", "dino_out_dim"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"SSLConfig.{name}={getattr(self, name)!r} must be >= 1")
+        if self.proj_dim is not None and self.proj_dim < 1:
+            raise ValueError(f"SSLConfig.proj_dim={self.proj_dim!r} must be >= 1")
+        if isinstance(self.local_crops, bool) or not isinstance(self.local_crops, int) or self.local_crops < 0:
+            raise ValueError(f"SSLConfig.local_crops={self.local_crops!r} must be an int >= 0")
+        for name in ("global_scale", "local_scale"):
+            low, high = (float(v) for v in getattr(self, name))
+            if not 0 < low <= high <= 1:
+                raise ValueError(f"SSLConfig.{name}={getattr(self, name)!r} must satisfy 0 < low <= high <= 1")
+
+
+@dataclass
+class SSLOutput:
+    """What the self-supervised objectives' ``forward`` returns.
+
+    Attributes:
+        loss: float32 scalar to back-propagate.
+        parts: the named loss terms the trainer logs.
+        cls: float (B, D), the encoder's CLS feature of the first view.
+    """
+
+    loss: torch.Tensor
+    parts: dict[str, torch.Tensor]
+    cls: torch.Tensor
+
+    @property
+    def terms(self) -> dict[str, torch.Tensor]:
+        return self.parts
+
+
+# -- the losses, as the papers write them ----------------------------------------------------------
+def _gather_all(x: torch.Tensor, *, grad: bool) -> torch.Tensor:
+    """x from every process, concatenated in rank order (gradients flow to the local part when ``grad``)."""
+    import torch.distributed as tdist
+
+    if not (tdist.is_available() and tdist.is_initialized()) or tdist.get_world_size() == 1:
+        return x
+    if grad:
+        from torch.distributed.nn.functional import all_gather
+
+        return torch.cat(all_gather(x), dim=0)
+    parts = [torch.empty_like(x) for _ in range(tdist.get_world_size())]
+    tdist.all_gather(parts, x.contiguous())
+    return torch.cat(parts, dim=0)
+
+
+def _rank() -> int:
+    import torch.distributed as tdist
+
+    return tdist.get_rank() if tdist.is_available() and tdist.is_initialized() else 0
+
+
+def nt_xent(z1: torch.Tensor, z2: torch.Tensor, temperature: float) -> torch.Tensor:
+    """SimCLR's NT-Xent loss (its eq. 1, averaged over all 2B anchors).
+
+    Args:
+        z1, z2: float (B, P), the two views' projections (normalised here); row i of z1 and of z2 are a positive pair.
+        temperature: tau.
+
+    Returns:
+        float32 scalar: mean over anchors a of -log( exp(s(a, a+)/tau) / sum_{b != a} exp(s(a, b)/tau) ), s the
+        cosine similarity, the sum over the other 2B - 1 views (across processes under DDP).
+    """
+    z1, z2 = F.normalize(z1.float(), dim=1), F.normalize(z2.float(), dim=1)
+    local = torch.cat([z1, z2])
+    everyone = torch.cat([_gather_all(z1, grad=True), _gather_all(z2, grad=True)])
+    batch, total = z1.shape[0], everyone.shape[0] // 2
+    offset = _rank() * batch
+    rows = torch.arange(2 * batch, device=z1.device)
+    own = torch.cat([rows[:batch] + offset, rows[:batch] + offset + total])  # each local row in `everyone`
+    positive = torch.cat([own[batch:], own[:batch]])
+    logits = local @ everyone.T / temperature
+    logits[rows, own] = float("-inf")
+    return F.cross_entropy(logits, positive)
+
+
+def moco_loss(q: torch.Tensor, k: torch.Tensor, temperature: float) -> torch.Tensor:
+    """MoCo v3's ``ctr(q, k)``: ``2 tau * CE(q k^T / tau, labels = own index)`` over the (gathered) keys.
+
+    Args:
+        q: float (B, P) queries (predictor outputs), normalised here.
+        k: float (B, P) keys from the momentum encoder (no gradient), normalised here.
+        temperature: tau.
+    """
+    q, k = F.normalize(q.float(), dim=1), F.normalize(k.float(), dim=1)
+    keys = _gather_all(k.detach(), grad=False)
+    labels = torch.arange(q.shape[0], device=q.device) + _rank() * q.shape[0]
+    return 2 * temperature * F.cross_entropy(q @ keys.T / temperature, labels)
+
+
+def dino_loss(
+    student: list[torch.Tensor], teacher: list[torch.Tensor], center: torch.Tensor, student_temp: float,
+    teacher_temp: float,
+) -> torch.Tensor:  # fmt: skip
+    """DINO's loss: the mean over pairs (teacher view a, student view b != a) of
+    ``-sum_K softmax((t_a - C) / tau_t) * log_softmax(s_b / tau_s)``, averaged over the batch.
+
+    Args:
+        student: float (B, K) logits per student view (global views first).
+        teacher: float (B, K) logits per teacher view (the global views, in the same order).
+        center: float (1, K), C.
+        student_temp, teacher_temp: tau_s, tau_t.
+    """
+    targets = [F.softmax((t.float() - center) / teacher_temp, dim=-1).detach() for t in teacher]
+    logs = [F.log_softmax(s.float() / student_temp, dim=-1) for s in student]
+    total, pairs = 0.0, 0
+    for a, target in enumerate(targets):
+        for b, log_prob in enumerate(logs):
+            if a == b:
+                continue
+            total = total + (-target * log_prob).sum(dim=-1).mean()
+            pairs += 1
+    return total / pairs
+
+
+def cosine_momentum(base: float, step: int, total: int) -> float:
+    """The momentum after ``step`` of ``total`` steps: ``1 - (1 - base) (cos(pi step / total) + 1) / 2``."""
+    return 1 - (1 - base) * (math.cos(math.pi * min(step, total) / max(total, 1)) + 1) / 2
+
+
+@torch.no_grad()
+def ema_update(target: nn.Module, source: nn.Module, momentum: float) -> None:
+    """``target <- momentum * target + (1 - momentum) * source``, parameter by parameter (buffers copied)."""
+    for t, s in zip(target.parameters(), source.parameters(), strict=True):
+        t.mul_(momentum).add_(s.detach(), alpha=1 - momentum)
+    for t, s in zip(target.buffers(), source.buffers(), strict=True):
+        t.copy_(s)
+
+
+# -- heads ------------------------------------------------------------------------------------------
+def _mlp(dims: list[int], *, last_bn: bool, bn: bool = True) -> nn.Sequential:
+    """Linear layers with BatchNorm + ReLU between them (MoCo v3 / SimCLR v2 style); ``last_bn`` adds an affine-free
+    BatchNorm after the last Linear (MoCo v3)."""
+    layers: list[nn.Module] = []
+    for i, (d_in, d_out) in enumerate(itertools.pairwise(dims)):
+        last = i == len(dims) - 2
+        layers.append(nn.Linear(d_in, d_out, bias=not (bn and (not last or last_bn))))
+        if not last:
+            if bn:
+                layers.append(nn.BatchNorm1d(d_out))
+            layers.append(nn.ReLU(inplace=True))
+        elif last_bn:
+            layers.append(nn.BatchNorm1d(d_out, affine=False))
+    return nn.Sequential(*layers)
+
+
+class DINOHead(nn.Module):
+    """DINO's projection head: a 3-layer GELU MLP to a bottleneck, L2 normalisation, and a weight-normalised linear
+    layer with unit norms (``norm_last_layer=True``) to K logits.
+
+    Args:
+        in_dim: D. hidden_dim: MLP width. bottleneck: its output. out_dim: K.
+    """
+
+    def __init__(self, in_dim: int, hidden_dim: int, bottleneck: int, out_dim: int) -> None:
+        super().__init__()
+        self.mlp = nn.Sequential(
+            nn.Linear(in_dim, hidden_dim), nn.GELU(), nn.Linear(hidden_dim, hidden_dim), nn.GELU(),
+            nn.Linear(hidden_dim, bottleneck),
+        )  # fmt: skip
+        for module in self.mlp:
+            if isinstance(module, nn.Linear):
+                nn.init.trunc_normal_(module.weight, std=0.02)
+                nn.init.zeros_(module.bias)
+        self.prototypes = nn.Parameter(torch.empty(out_dim, bottleneck))
+        nn.init.trunc_normal_(self.prototypes, std=0.02)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x float (B, D) -> logits float (B, K)."""
+        x = F.normalize(self.mlp(x), dim=-1)
+        return x @ F.normalize(self.prototypes, dim=-1).T
+
+
+# -- the objectives ---------------------------------------------------------------------------------
+class _SelfSupervised(PostTrainingObjective):
+    """Shared by SimCLR, MoCo v3 and DINO: views, their random draws, heads, bookkeeping, the EMA hook."""
+
+    default_temperature: ClassVar[float] = 0.1
+    default_momentum: ClassVar[float] = 0.0
+    default_proj_dim: ClassVar[int] = 256
+
+    def __init__(self, encoder: SparkEncoder, cfg: Any, ssl: SSLConfig | None = None) -> None:
+        super().__init__(encoder, cfg, None, "")
+        self.ssl = SSLConfig() if ssl is None else ssl
+        if not encoder.family.has_cls:
+            raise ValueError(
+                f"objective {self.name!r} trains the CLS feature, and {encoder.family.name} encoders have no CLS token"
+            )
+        self.temperature = self.ssl.temperature or self.default_temperature
+        self.momentum = self.default_momentum if self.ssl.momentum is None else self.ssl.momentum
+        self.proj_dim = self.ssl.proj_dim or self.default_proj_dim
+        self.current_momentum = self.momentum
+
+    @property
+    def num_views(self) -> int:
+        return 2
+
+    def view_scales(self) -> list[tuple[float, float]]:
+        return [self.ssl.global_scale] * self.num_views
+
+    def sample_masks(self, batch: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, ...]:
+        """The augmentation uniforms of every view: ``(draws,)``, float (B, views, ``DRAWS``) on the model's device."""
+        device = generator.device if generator is not None else self.device
+        draws = torch.rand(batch, self.num_views, DRAWS, generator=generator, device=device)
+        return (draws.to(self.device),)
+
+    def _check_masks(self, batch: int, masks: Any, generator: torch.Generator | None) -> tuple[torch.Tensor, ...]:
+        if masks is None:
+            return self.sample_masks(batch, generator)
+        expected = (batch, self.num_views, DRAWS)
+        if len(masks) != 1 or tuple(masks[0].shape) != expected:
+            shapes = [tuple(m.shape) for m in masks]
+            raise ValueError(f"{self.name}: masks must be (draws {expected},), got {shapes}")
+        return (masks[0].to(self.device, torch.float32),)
+
+    def views(self, x_t: torch.Tensor, x_tk: torch.Tensor, draws: torch.Tensor) -> list[torch.Tensor]:
+        """The augmented views, float (B, 3, S, S) each: view 1 from x_t, view 2 from x_{t+k} (``pair``) or x_t."""
+        x_t = _as_float(x_t)
+        second = _as_float(x_tk) if self.ssl.views == "pair" else x_t
+        sources = [x_t, second] + [x_t] * (self.num_views - 2)
+        return [augment(src, draws[:, v], scale=scale) for v, (src, scale) in enumerate(zip(sources,
+                self.view_scales(), strict=True))]  # fmt: skip
+
+    def set_checkpointing(self, enabled: bool) -> None:
+        self.encoder.gradient_checkpointing = bool(enabled)
+
+    def flops_per_sample(self) -> int:
+        """Forward FLOPs per sample: the encoder on every view (N patches each), heads left out."""
+        from .model import _encoder_macs
+
+        return 2 * self.num_views * _encoder_macs(self.encoder, self.encoder.num_patches)
+
+    def _check_pair(self, x_t: torch.Tensor, x_tk: torch.Tensor | None) -> torch.Tensor:
+        if x_tk is None:
+            if self.ssl.views == "pair":
+                raise ValueError(f"{self.name} with views='pair' needs x_tk; pass frame pairs or use views='frame'")
+            return x_t
+        if x_tk.shape[0] != x_t.shape[0]:
+            raise ValueError(
+                f"x_t and x_tk must hold the same number of frames, got {x_t.shape[0]} and {x_tk.shape[0]}"
+            )
+        return x_tk
+
+
+def _as_float(images: torch.Tensor) -> torch.Tensor:
+    """uint8 (B, H, W, 3) or float (B, 3, H, W) in [0, 1] -> float (B, 3, H, W) in [0, 1]."""
+    if images.dtype == torch.uint8:
+        return images.permute(0, 3, 1, 2).float() / 255.0
+    return images.float()
+
+
+class SimCLRModel(_SelfSupervised):
+    """SimCLR pretraining: NT-Xent between two augmented views' projected CLS features.
+
+    Example:
+        >>> model = SimCLRModel(load_encoder("vit-micro-random"), SparkLossConfig())
+        >>> model(x_t, x_tk).loss.backward()
+    """
+
+    name = "simclr"
+    default_temperature = 0.1
+    default_proj_dim = 128
+
+    def __init__(self, encoder: SparkEncoder, cfg: Any, ssl: SSLConfig | None = None) -> None:
+        super().__init__(encoder, cfg, ssl)
+        dims = [encoder.embed_dim, self.ssl.hidden_dim, self.proj_dim]
+        self.projector = _mlp(dims, last_bn=False).to(encoder.device)
+        self.train()
+
+    def heads(self) -> list[nn.Module]:
+        return [self.projector]
+
+    def forward(self, x_t, x_tk=None, generator=None, *, masks=None) -> SSLOutput:
+        """The NT-Xent loss of a batch. x_t, x_tk: float (B, 3, H, W) in [0, 1] or uint8 (B, H, W, 3)."""
+        x_tk = self._check_pair(x_t, x_tk)
+        (draws,) = self._check_masks(x_t.shape[0], masks, generator)
+        v1, v2 = self.views(x_t, x_tk, draws)
+        cls = self.encoder(torch.cat([v1, v2])).cls
+        z = self.projector(cls)
+        loss = nt_xent(*z.chunk(2), self.temperature)
+        return SSLOutput(loss, {"loss_ssl": loss}, cls[: x_t.shape[0]])
+
+
+class MoCoV3Model(_SelfSupervised):
+    """MoCo v3 pretraining: predictor(projector(encoder)) queries against a momentum encoder's keys, symmetrised.
+
+    Example:
+        >>> model = MoCoV3Model(load_encoder("vit-micro-random"), SparkLossConfig())
+        >>> model(x_t, x_tk).loss.backward(); optimizer.step(); model.after_step(1, 1000)
+    """
+
+    name = "mocov3"
+    default_temperature = 0.2
+    default_momentum = 0.99
+    default_proj_dim = 256
+
+    def __init__(self, encoder: SparkEncoder, cfg: Any, ssl: SSLConfig | None = None) -> None:
+        super().__init__(encoder, cfg, ssl)
+        hidden, out = self.ssl.hidden_dim, self.proj_dim
+        self.projector = _mlp([encoder.embed_dim, hidden, hidden, out], last_bn=True).to(encoder.device)
+        self.predictor = _mlp([out, hidden, out], last_bn=True).to(encoder.device)
+        self.momentum_encoder = copy.deepcopy(encoder)
+        self.momentum_projector = copy.deepcopy(self.projector)
+        for module in self.fixed_modules():
+            module.requires_grad_(False)
+        self.train()
+
+    def heads(self) -> list[nn.Module]:
+        return [self.projector, self.predictor]
+
+    def fixed_modules(self) -> list[nn.Module]:
+        return [self.momentum_encoder, self.momentum_projector]
+
+    def forward(self, x_t, x_tk=None, generator=None, *, masks=None) -> SSLOutput:
+        """The symmetric MoCo v3 loss ``ctr(q1, k2) + ctr(q2, k1)`` of a batch."""
+        x_tk = self._check_pair(x_t, x_tk)
+        (draws,) = self._check_masks(x_t.shape[0], masks, generator)
+        views = torch.cat(self.views(x_t, x_tk, draws))
+        cls = self.encoder(views).cls
+        q1, q2 = self.predictor(self.projector(cls)).chunk(2)
+        with torch.no_grad():
+            k1, k2 = self.momentum_projector(self.momentum_encoder(views).cls).chunk(2)
+        loss = moco_loss(q1, k2, self.temperature) + moco_loss(q2, k1, self.temperature)
+        return SSLOutput(loss, {"loss_ssl": loss}, cls[: x_t.shape[0]])
+
+    def after_step(self, step: int, total_steps: int) -> None:
+        """EMA of encoder + projector into the momentum copy, with the cosine-raised momentum."""
+        self.current_momentum = cosine_momentum(self.momentum, step, total_steps)
+        ema_update(self.momentum_encoder, self.encoder, self.current_momentum)
+        ema_update(self.momentum_projector, self.projector, self.current_momentum)
+
+    def flops_per_sample(self) -> int:
+        """Forward FLOPs per sample: the encoder and its momentum copy on both views, heads left out."""
+        from .model import _encoder_macs
+
+        return 2 * 2 * self.num_views * _encoder_macs(self.encoder, self.encoder.num_patches)
+
+    def train_flops_per_sample(self) -> int:
+        """The encoder forward and backward (3x) on both views, the momentum copy forward only."""
+        from .model import _encoder_macs
+
+        return 2 * 4 * self.num_views * _encoder_macs(self.encoder, self.encoder.num_patches)
+
+
+class DINOModel(_SelfSupervised):
+    """DINO pretraining: a student matches a momentum teacher's centred, sharpened prototype distribution.
+
+    Example:
+        >>> model = DINOModel(load_encoder("vit-micro-random"), SparkLossConfig(), SSLConfig(local_crops=2))
+        >>> model(x_t, x_tk).loss.backward(); optimizer.step(); model.after_step(1, 1000)
+        >>> model.result_encoder()      # the teacher
+    """
+
+    name = "dino"
+    default_momentum = 0.996
+    default_proj_dim = 256
+
+    def __init__(self, encoder: SparkEncoder, cfg: Any, ssl: SSLConfig | None = None) -> None:
+        super().__init__(encoder, cfg, ssl)
+        self.head = DINOHead(encoder.embed_dim, self.ssl.hidden_dim, self.proj_dim, self.ssl.dino_out_dim)
+        self.head.to(encoder.device)
+        self.teacher = copy.deepcopy(encoder)
+        self.teacher_head = copy.deepcopy(self.head)
+        for module in self.fixed_modules():
+            module.requires_grad_(False)
+        self.register_buffer("center", torch.zeros(1, self.ssl.dino_out_dim, device=encoder.device))
+        self.train()
+
+    @property
+    def num_views(self) -> int:
+        return 2 + self.ssl.local_crops
+
+    def view_scales(self) -> list[tuple[float, float]]:
+        return [self.ssl.global_scale] * 2 + [self.ssl.local_scale] * self.ssl.local_crops
+
+    def heads(self) -> list[nn.Module]:
+        return [self.head]
+
+    def fixed_modules(self) -> list[nn.Module]:
+        return [self.teacher, self.teacher_head]
+
+    def train(self, mode: bool = True) -> DINOModel:
+        super().train(mode)
+        self.teacher.eval()
+        return self
+
+    def result_encoder(self) -> SparkEncoder:
+        """The teacher: the encoder DINO evaluates and a run saves."""
+        return self.teacher
+
+    def forward(self, x_t, x_tk=None, generator=None, *, masks=None) -> SSLOutput:
+        """The DINO loss of a batch; updates the centre (no gradient) in training mode."""
+        x_tk = self._check_pair(x_t, x_tk)
+        batch = x_t.shape[0]
+        (draws,) = self._check_masks(batch, masks, generator)
+        views = self.views(x_t, x_tk, draws)
+        cls = self.encoder(torch.cat(views)).cls
+        student = list(self.head(cls).chunk(self.num_views))
+        with torch.no_grad():
+            teacher = list(self.teacher_head(self.teacher(torch.cat(views[:2])).cls).chunk(2))
+        loss = dino_loss(student, teacher, self.center, self.ssl.student_temp, self.ssl.teacher_temp)
+        if self.training:
+            self._update_center(torch.cat(teacher))
+        return SSLOutput(loss, {"loss_ssl": loss}, cls[:batch])
+
+    @torch.no_grad()
+    def _update_center(self, teacher: torch.Tensor) -> None:
+        total = teacher.sum(dim=0, keepdim=True)
+        count = torch.tensor(float(teacher.shape[0]), device=teacher.device)
+        import torch.distributed as tdist
+
+        if tdist.is_available() and tdist.is_initialized():
+            tdist.all_reduce(total)
+            tdist.all_reduce(count)
+        m = self.ssl.center_momentum
+        self.center.mul_(m).add_(total / count, alpha=1 - m)
+
+    def after_step(self, step: int, total_steps: int) -> None:
+        """EMA of the student (encoder + head) into the teacher, with the cosine-raised momentum."""
+        self.current_momentum = cosine_momentum(self.momentum, step, total_steps)
+        ema_update(self.teacher, self.encoder, self.current_momentum)
+        ema_update(self.teacher_head, self.head, self.current_momentum)
+
+    def flops_per_sample(self) -> int:
+        from .model import _encoder_macs
+
+        return 2 * (self.num_views + 2) * _encoder_macs(self.encoder, self.encoder.num_patches)
+
+    def train_flops_per_sample(self) -> int:
+        from .model import _encoder_macs
+
+        macs = _encoder_macs(self.encoder, self.encoder.num_patches)
+        return 2 * (3 * self.num_views + 2) * macs
