@@ -1,10 +1,12 @@
 """A study: does post-training make an encoder better for control, measured the paper's way?
 
 For each task: expert demos (states, with the evaluation view rendered in). For each post-training condition
-(``spark``, ``mae``, ``siammae``): one post-training run of the encoder on video (the tasks' own demo frames by
-default, or the video given in ``post.data``). Then, for every (condition, task) including the frozen
-``baseline``, behaviour cloning on the frozen features over the same demos and seeds, plus the ridge probe of the
-features against the true state. Results: ``results.json``, ``tables.md``, ``bars.png`` in ``out_dir``.
+(``spark``, ``mae``, ``siammae``): one post-training run of the encoder on video (by default rollouts of the
+non-paper tasks of the same suites, the paper tasks held out as Kinetics holds no robot task; or the tasks' own
+demo frames, ``post.video="demos"``; or the video given in ``post.data``). Then, for every (condition, task)
+including the frozen ``baseline``, behaviour cloning on the frozen features over the same demos and seeds, plus
+the ridge probe of the features against the true state. Results: ``results.json``, ``tables.md``, ``bars.png`` in
+``out_dir``.
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .steps import PostTraining, ensure_demos, post_train, task_file, write_clips
+from .stats import record_intervals
+from .steps import PostTraining, ensure_corpus, ensure_demos, post_train, task_file, write_clips
 from .tables import BASELINE, bar_plot, print_tables, results_markdown
 
 CONDITIONS = (BASELINE, "spark", "mae", "siammae")
@@ -171,9 +174,13 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
     trained = [c for c in cfg.conditions if c != BASELINE]
     if trained:
         tick = time.perf_counter()
-        data = list(cfg.post.data) or [
-            str(write_clips(list(demo_paths.values()), out / "clips", image_size=image_size))
-        ]
+        if cfg.post.data:
+            data = list(cfg.post.data)
+        elif cfg.post.video == "corpus":
+            data = [str(ensure_corpus(cfg.tasks, out / "corpus", cfg.post, image_size=image_size,
+                                      workers=cfg.workers, progress=cfg.progress))]  # fmt: skip
+        else:
+            data = [str(write_clips(list(demo_paths.values()), out / "clips", image_size=image_size))]
         timings["clips_s"] = time.perf_counter() - tick
         for condition in trained:
             tick = time.perf_counter()
@@ -216,6 +223,7 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
         "runs": runs,
         "probe": probe,
     }
+    record["intervals"] = record_intervals(record)
     (out / "results.json").write_text(json.dumps(record, indent=1))
     (out / "tables.md").write_text(results_markdown(record))
     plot = bar_plot(record, out / "bars.png")

@@ -97,7 +97,14 @@ class PostTraining:
         lr: base learning rate for 256 pairs (the run uses lr * batch_size / 256).
         warmup_steps: linear warm-up.
         decoder_width, decoder_depth, decoder_heads: the decoder (the paper: 512, 8, 16).
-        data: video for post-training; empty: the clips of the study's own demos (rollout video of the tasks).
+        data: video for post-training; when given, ``video`` is ignored.
+        video: without ``data``: ``"corpus"``, rollouts of the registered tasks that are *not* paper tasks, in the
+            study tasks' suites (``spark_gym.demos.corpus``): the same visual world with the paper tasks held out,
+            as Kinetics holds no robot task; or ``"demos"``, the frames of the study's own demos (the target tasks'
+            rollouts, a second, easier condition).
+        corpus_tasks: with ``video="corpus"``, use this many non-paper tasks, evenly spaced through the registry
+            (``None``: all of them).
+        corpus_episodes: clips per corpus task.
         device: ``cpu`` or ``cuda``.
         precision: ``fp32`` or ``bf16``.
     """
@@ -110,8 +117,37 @@ class PostTraining:
     decoder_depth: int = 2
     decoder_heads: int = 4
     data: tuple[str, ...] = ()
+    video: str = "corpus"
+    corpus_tasks: int | None = None
+    corpus_episodes: int = 4
     device: str = "cpu"
     precision: str = "fp32"
+
+    def __post_init__(self) -> None:
+        if self.video not in VIDEOS:
+            raise ValueError(f"PostTraining.video={self.video!r} is unknown; use one of {', '.join(map(repr, VIDEOS))}")
+        if self.corpus_tasks is not None and self.corpus_tasks < 1:
+            raise ValueError(f"PostTraining.corpus_tasks={self.corpus_tasks!r} must be >= 1, or None for all")
+
+
+VIDEOS = ("corpus", "demos")
+
+
+def ensure_corpus(tasks: Sequence[str], out: str | os.PathLike, cfg: PostTraining, *, image_size: int,
+                  workers: int | None = None, progress: bool = True) -> Path:  # fmt: skip
+    """The post-training video of ``video="corpus"``: rollouts of the non-paper tasks of ``tasks``' suites."""
+    from spark_gym.demos.corpus import CorpusConfig, build_corpus, corpus_tasks
+    from spark_gym.demos.parallel import check_workers
+    from spark_gym.envs.registration import ENV_TABLE
+
+    suites = tuple(dict.fromkeys(row.suite for row in ENV_TABLE if row.env_id in tasks))
+    chosen = corpus_tasks(suites)
+    if cfg.corpus_tasks is not None and cfg.corpus_tasks < len(chosen):
+        step = len(chosen) / cfg.corpus_tasks
+        chosen = [chosen[int(i * step)] for i in range(cfg.corpus_tasks)]
+    corpus = CorpusConfig(out=str(out), suites=suites, image_size=image_size, episodes_per_task=cfg.corpus_episodes,
+                          workers=check_workers(workers), tasks=tuple(chosen))  # fmt: skip
+    return build_corpus(corpus, progress=progress)
 
 
 def post_train(encoder: str, objective: str, data: Sequence[str], out: str | os.PathLike, cfg: PostTraining, *,

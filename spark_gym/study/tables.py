@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..plotting import subplots
+from .stats import interval_table
 
 STATS = ("best", "final")
 BASELINE = "baseline"
@@ -116,7 +117,8 @@ def _signed(value: float, metric: str) -> str:
 
 def results_markdown(record: dict[str, Any], stats: Sequence[str] | None = None) -> str:
     """Every suite's table for each statistic (default: best and final; best only when every run was evaluated
-    once, so that best = final), then the probe table when the record has one."""
+    once, so that best = final), each followed by its IQM / confidence-interval table when the record holds
+    ``intervals`` (``stats.record_intervals``), then the probe table when the record has one."""
     runs = record["runs"]
     parts = []
     if stats is None:
@@ -124,9 +126,13 @@ def results_markdown(record: dict[str, Any], stats: Sequence[str] | None = None)
         stats = ("best",) if single else STATS
         if single:
             parts.append("One online evaluation, at the end of training: best = final.")
+    intervals = record.get("intervals") or {}
     for stat in stats:
         for suite in ordered([r["suite"] for r in runs]):
             parts.append(suite_table(runs, suite, stat))
+            if stat in intervals.get(suite, {}):
+                metric = next(r["metric"] for r in runs if r["suite"] == suite)
+                parts.append(interval_table(intervals[suite][stat], suite, stat, _scale(metric)))
     if record.get("probe"):
         parts.append(probe_markdown(record["probe"]))
     return "\n\n".join(parts) + "\n"

@@ -30,7 +30,9 @@ def tiny(out_dir) -> StudyConfig:
         eval_every=1,
         eval_episodes=2,
         horizon=8,
-        post=PostTraining(steps=2, batch_size=8, warmup_steps=1, decoder_width=32, decoder_depth=1, decoder_heads=2),
+        post=PostTraining(
+            steps=2, batch_size=8, warmup_steps=1, decoder_width=32, decoder_depth=1, decoder_heads=2, video="demos"
+        ),
         num_envs=2,
         workers=1,
         out_dir=str(out_dir),
@@ -102,3 +104,23 @@ def test_bad_study_configurations(tmp_path):
         run_study(replace(tiny(tmp_path), tasks=()))
     with pytest.raises(ValueError, match=r"threads=0: give an int >= 1"):
         run_study(replace(tiny(tmp_path), threads=0))
+    with pytest.raises(ValueError, match=r"PostTraining.video='kinetics' is unknown; use one of 'corpus', 'demos'"):
+        PostTraining(video="kinetics")
+    with pytest.raises(ValueError, match=r"corpus_tasks=0 must be >= 1"):
+        PostTraining(corpus_tasks=0)
+
+
+def test_post_training_video_is_a_corpus_of_other_tasks_by_default(tmp_path):
+    cfg = replace(tiny(tmp_path), conditions=("baseline", "spark"), probe=False,
+                  post=replace(tiny(tmp_path).post, video="corpus", corpus_tasks=2, corpus_episodes=1))  # fmt: skip
+    assert PostTraining().video == "corpus"
+    run_study(cfg)
+    manifest = json.loads((tmp_path / "corpus" / "corpus.json").read_text())
+    assert len(manifest["tasks"]) == 2 and TASK not in manifest["tasks"]
+    assert all(t.startswith("SparkGym/Metaworld-") for t in manifest["tasks"])  # the study's suite only
+    assert not set(manifest["tasks"]) & set(manifest["held_out"]) and len(manifest["held_out"]) == 15
+    assert not (tmp_path / "clips").exists()
+    from spark_gym.encoders import load_encoder
+
+    adapted = load_encoder(tmp_path / "encoders" / "spark" / "encoder")
+    assert adapted.provenance["data"] == [str(tmp_path / "corpus")]
