@@ -161,6 +161,7 @@ def probe_demos(
     holdout: float = 0.2,
     device: str = "cpu",
     cache_dir: str | os.PathLike | None = None,
+    state_dims: int | None = None,
 ) -> list[ProbeResult]:
     """Probe each encoder on the frames of a demo file (features cached as for behaviour cloning).
 
@@ -171,6 +172,9 @@ def probe_demos(
         holdout: share of episodes scored, never fitted.
         device: encoder device.
         cache_dir: the feature cache (shared with ``spark_gym.bc``).
+        state_dims: probe only the first n state dimensions (Meta-World's 7: hand xyz, gripper, object xyz; its
+            later dims hold object quaternions, the previous step and the goal, which barely vary within the few
+            held-out episodes and so make the per-dimension R^2 mean noisy); ``None``: all of them.
     """
     from spark_gym.bc.dataset import cached_features
     from spark_gym.demos.storage import DemoFile
@@ -187,8 +191,10 @@ def probe_demos(
         view = (camera, image_size)
         stored = view in demo_file.views
         episodes = [demo_file.episode(i, pixels=[view] if stored else False) for i in range(len(demo_file))]
+    if state_dims is not None and not (isinstance(state_dims, int) and state_dims >= 1):
+        raise ValueError(f"state_dims={state_dims!r} must be an int >= 1 (the first n state dimensions), or None")
     fit, held = split_episodes(len(episodes), holdout)
-    states = [ep.states for ep in episodes]
+    states = [ep.states[:, :state_dims] for ep in episodes]
     results = []
     for spec in encoders:
         encoder = spec if isinstance(spec, SparkEncoder) else load_encoder(spec, device=device)

@@ -97,6 +97,7 @@ class PostTraining:
         lr: base learning rate for 256 pairs (the run uses lr * batch_size / 256).
         warmup_steps: linear warm-up.
         decoder_width, decoder_depth, decoder_heads: the decoder (the paper: 512, 8, 16).
+        alpha, visible_ratio, trainable: SPARK's knobs the paper leaves open (``SparkLossConfig``).
         data: video for post-training; when given, ``video`` is ignored.
         video: without ``data``: ``"corpus"``, rollouts of the registered tasks that are *not* paper tasks, in the
             study tasks' suites (``spark_gym.demos.corpus``): the same visual world with the paper tasks held out,
@@ -116,6 +117,9 @@ class PostTraining:
     decoder_width: int = 128
     decoder_depth: int = 2
     decoder_heads: int = 4
+    alpha: float = 1.0
+    visible_ratio: float = 0.1
+    trainable: str = "all"
     data: tuple[str, ...] = ()
     video: str = "corpus"
     corpus_tasks: int | None = None
@@ -167,7 +171,12 @@ def post_train(encoder: str, objective: str, data: Sequence[str], out: str | os.
         out_dir=str(out),
         sampling=PairSampling(image_size=image_size),
         loss=SparkLossConfig(
-            decoder_width=cfg.decoder_width, decoder_depth=cfg.decoder_depth, decoder_heads=cfg.decoder_heads
+            decoder_width=cfg.decoder_width,
+            decoder_depth=cfg.decoder_depth,
+            decoder_heads=cfg.decoder_heads,
+            alpha=cfg.alpha,
+            visible_ratio=cfg.visible_ratio,
+            trainable=cfg.trainable,
         ),
         batch_size=cfg.batch_size,
         steps=cfg.steps,

@@ -93,6 +93,18 @@ def test_probe_cli_on_the_study_demos(study, tmp_path):
     assert bad.returncode != 0 and "spark-gym probe:" in bad.stderr and "no such file" in bad.stderr
 
 
+def test_probe_of_the_first_state_dims(study, tmp_path):
+    from spark_gym.probe import probe_demos
+
+    out, _ = study
+    (demos,) = out.glob("demos/*.hdf5")
+    (full,) = probe_demos(demos, ["vit-micro-random"], image_size=32, cache_dir=tmp_path)
+    (first,) = probe_demos(demos, ["vit-micro-random"], image_size=32, cache_dir=tmp_path, state_dims=7)
+    assert len(full.r2_per_dim) == 39 and len(first.r2_per_dim) == 7
+    with pytest.raises(ValueError, match=r"state_dims=0 must be an int >= 1"):
+        probe_demos(demos, ["vit-micro-random"], image_size=32, cache_dir=tmp_path, state_dims=0)
+
+
 def test_bad_study_configurations(tmp_path):
     with pytest.raises(ValueError, match="not a registered id"):
         run_study(replace(tiny(tmp_path), tasks=("SparkGym/Metaworld-nope-v0",)))
