@@ -6,11 +6,13 @@ per-suite tables in the paper's format (success per task, average, gain over the
 and bar plots, to ``benchmarks/results/paper_<profile>.{json,md}`` and ``paper_<profile>_<encoder>.png``.
 
 Profiles:
-- ``cpu-quick`` (this 2-core CPU, about an hour): the 5 Meta-World paper tasks, ``vit-mini-random`` (random weights:
-  nothing is downloaded), baseline vs SPARK vs MAE post-trained on the tasks' own demo frames, 3 BC seeds, 30
-  epochs and one evaluation at the end, 10 episodes of 200 steps (CortexBench: 100 epochs, evaluations every 5, 25
-  episodes of 500 steps; the scripted experts succeed by step 60-125, and rendering each step is most of the CPU
-  time), so best = final.
+- ``cpu-quick`` (this 2-core CPU, about 1.5 hours): the 5 Meta-World paper tasks, ``vit-mini-sim`` (the shipped
+  encoder pretrained here from scratch on the non-paper tasks: nothing is downloaded), baseline vs SPARK vs MAE vs
+  SiamMAE post-trained on rollouts of the non-paper Meta-World tasks (Kinetics' role), 3 BC seeds, 30 epochs and one
+  evaluation at the end, 10 episodes of 200 steps (CortexBench: 100 epochs, evaluations every 5, 25 episodes of 500
+  steps; the scripted experts succeed by step 60-125, and rendering each step is most of the CPU time), so best =
+  final. ``--scratch`` adds Table 4's rows: encoders pretrained from scratch with each objective
+  (``benchmarks/pretrain_sim.py``), each evaluated frozen.
 - ``paper`` (GPUs, Hub weights, Kinetics-400 on disk: pass ``--post-data /data/kinetics400/train``): the 15 tasks,
   clip-b16, dinov2-b14 and siglip-b16, the paper's BC protocols and seeds, post-training at batch 1536 in bf16.
 
@@ -52,7 +54,11 @@ class Args:
     seeds: tuple[int, ...] | None = None
     """Override the BC seeds."""
     post_data: tuple[str, ...] = ()
-    """Post-training video (folders, list files, frame arrays); empty: the tasks' own demo frames."""
+    """Post-training video (folders, list files, frame arrays); empty: the profile's (cpu-quick: rollouts of the
+    non-paper tasks; paper: you pass Kinetics-400)."""
+    scratch: tuple[str, ...] = ()
+    """Encoders pretrained from scratch (saved directories, e.g. runs/pretrain-sim/dino/encoder), each evaluated
+    frozen on the same tasks and seeds: the rows of Table 4."""
     post_steps: int | None = None
     """Override the post-training steps."""
     out_dir: str | None = None
@@ -61,21 +67,27 @@ class Args:
     """Copy the tables, JSON and plots to benchmarks/results/."""
 
 
+def label(encoder: str) -> str:
+    """A short name: the preset, or a saved encoder's run folder (``runs/pretrain-sim/dino/encoder`` -> ``dino``)."""
+    path = Path(encoder)
+    return path.parent.name if path.name == "encoder" and path.parent.name else path.name
+
+
 def profile_config(profile: str, encoder: str, out_dir: Path) -> StudyConfig:
     """The study one encoder runs under ``profile``."""
     if profile == "cpu-quick":
         return StudyConfig(
             tasks=METAWORLD,
             encoder=encoder,
-            conditions=("baseline", "spark", "mae"),
+            conditions=("baseline", "spark", "mae", "siammae"),
             preset="cortexbench-metaworld",
             seeds=(100, 200, 300),
             epochs=30,
             eval_every=30,
             eval_episodes=10,
             horizon=200,
-            post=PostTraining(steps=400),
-            out_dir=str(out_dir / encoder),
+            post=PostTraining(steps=400, video="corpus", corpus_tasks=15),
+            out_dir=str(out_dir / label(encoder)),
         )
     if profile == "paper":
         return StudyConfig(
@@ -102,7 +114,7 @@ def profile_config(profile: str, encoder: str, out_dir: Path) -> StudyConfig:
     raise ValueError(f"unknown profile {profile!r}")
 
 
-PROFILE_ENCODERS = {"cpu-quick": ("vit-mini-random",), "paper": ("clip-b16", "dinov2-b14", "siglip-b16")}
+PROFILE_ENCODERS = {"cpu-quick": ("vit-mini-sim",), "paper": ("clip-b16", "dinov2-b14", "siglip-b16")}
 
 
 def main(args: Args) -> list[dict]:
@@ -122,6 +134,9 @@ def main(args: Args) -> list[dict]:
         if args.profile == "paper" and not cfg.post.data:
             raise SystemExit("the paper profile post-trains on Kinetics-400: pass --post-data <video folder>")
         records.append(run_study(cfg))
+    for encoder in args.scratch:
+        cfg = replace(profile_config(args.profile, encoder, out_dir / "scratch"), conditions=("baseline",))
+        records.append(run_study(replace(cfg, tasks=args.tasks or cfg.tasks, seeds=args.seeds or cfg.seeds)))
     if args.publish:
         publish(args.profile, records)
     return records
@@ -149,12 +164,33 @@ def publish(profile: str, records: list[dict]) -> None:
             + ".\n"
         )
         parts.append(results_markdown(record))
-        plot = bar_plot(record, RESULTS / f"{stem}_{Path(encoder).name}.png")
+        plot = bar_plot(record, RESULTS / f"{stem}_{label(encoder)}.png")
         if plot:
             parts.append(f"![{encoder}]({plot.name})\n")
+    parts.append(summary_markdown(records))
     (RESULTS / f"{stem}.md").write_text("\n".join(parts))
     (RESULTS / f"{stem}.json").write_text(json.dumps(records, indent=1))
     print(f"wrote {RESULTS / stem}.md and .json")
+
+
+def summary_markdown(records: list[dict]) -> str:
+    """Table 4's shape: one row per (encoder, condition), the average over each suite's tasks (best over training)."""
+    from spark_gym.study.tables import aggregate
+
+    suites = list(dict.fromkeys(r["suite"] for record in records for r in record["runs"]))
+    lines = ["## Summary (Table 4's layout: average over tasks, best over training)", "",
+             "| encoder | method | " + " | ".join(suites) + " |", "|---|---|" + "---|" * len(suites)]  # fmt: skip
+    for record in records:
+        encoder = label(record["meta"]["config"]["encoder"])
+        for condition in dict.fromkeys(r["condition"] for r in record["runs"]):
+            cells = []
+            for suite in suites:
+                rows = [r for r in record["runs"] if r["suite"] == suite and r["condition"] == condition]
+                scale = 1.0 if rows and rows[0]["metric"] == "score" else 100.0
+                means = [m for m, _, _ in aggregate(rows).values()] if rows else []
+                cells.append(f"{scale * sum(means) / len(means):.1f}" if means else "–")
+            lines.append(f"| {encoder} | {condition} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

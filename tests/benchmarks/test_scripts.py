@@ -197,3 +197,65 @@ def test_paper_publish_writes_tables_json_and_plots(tmp_path, monkeypatch):
     )
     assert (tmp_path / "paper_cpu_quick_vit-mini-random.png").stat().st_size > 1000
     assert json.loads((tmp_path / "paper_cpu_quick.json").read_text())[0]["runs"] == runs
+    # Table 4's layout: one row per (encoder, method), a saved encoder named by its run folder
+    scratch = {"meta": {**meta, "config": {**config, "encoder": "runs/pretrain-sim/dino/encoder"}},
+               "runs": [dict(r, condition="baseline") for r in runs[:2]], "probe": []}  # fmt: skip
+    paper.publish("cpu-quick", [{"meta": meta, "runs": runs, "probe": []}, scratch])
+    text = (tmp_path / "paper_cpu_quick.md").read_text()
+    assert "| vit-mini-random | spark | 40.0 |" in text and "| dino | baseline | 20.0 |" in text
+    assert paper.label("runs/pretrain-sim/dino/encoder") == "dino" and paper.label("vit-mini-sim") == "vit-mini-sim"
+
+
+def test_pretrain_throughput(tmp_path):
+    out = tmp_path / "p.json"
+    run("pretrain_throughput.py", "--objectives", "dino", "mae", "--encoder", "vit-micro-random", "--batch-size", "4",
+        "--steps", "1", "--out", str(out))  # fmt: skip
+    rows = json.loads(out.read_text())["results"]
+    assert {(r["objective"], r["precision"]) for r in rows} == {
+        (o, p) for o in ("dino", "mae") for p in ("fp32", "bf16")
+    }
+    assert all(r["images_per_s"] > 0 for r in rows) and out.with_suffix(".png").stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_pretrain_sim_regenerates_a_shipped_encoder_with_its_card(tmp_path):
+    import hashlib
+
+    ship = tmp_path / "weights"
+    run("pretrain_sim.py", "--objective", "simclr", "--base", "vit-micro-random", "--out-dir", str(tmp_path / "run"),
+        "--corpus-dir", str(tmp_path / "corpus"), "--corpus-tasks", "SparkGym/Metaworld-reach-v0",
+        "SparkGym/DMC-cartpole-swingup-v0", "--episodes-per-task", "4", "--clip-steps", "20", "--steps", "3",
+        "--batch-size", "8", "--warmup-steps", "1", "--ssl.hidden-dim", "32", "--ssl.proj-dim", "16",
+        "--probe-tasks", "SparkGym/Metaworld-drawer-open-v0", "--probe-episodes", "3", "--ship", "micro-sim",
+        "--ship-dir", str(ship))  # fmt: skip
+    folder = ship / "micro-sim"
+    card = json.loads((folder / "card.json").read_text())
+    assert card["objective"] == "simclr" and card["train"]["steps"] == 3 and card["data"]["frames"] == 8 * 21
+    assert not set(card["data"]["tasks"]) & set(card["data"]["held_out"])
+    for name, digest in card["sha256"].items():
+        assert hashlib.sha256((folder / name).read_bytes()).hexdigest() == digest
+    assert {"random", "pretrained"} == set(card["probe"]["mean_r2"]) and card["probe"]["state_dims"] == 7
+    assert "from scratch" in (folder / "README.md").read_text()
+    from spark_gym.encoders import load_encoder
+
+    assert load_encoder(folder).provenance["trainer"] == "simclr"
+
+
+@pytest.mark.slow
+def test_sweep_spark_runs_settings_against_one_baseline(tmp_path, monkeypatch):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import sweep_spark
+
+    monkeypatch.setattr(sweep_spark, "RESULTS", tmp_path / "results")
+    args = sweep_spark.Args(tasks=("SparkGym/Metaworld-reach-v0",), encoder="vit-micro-random", seeds=(1,),
+                            alpha=(1.0, 0.5), lr=(1e-3,), trainable=("all",), steps=(2,), visible_ratio=(0.25,),
+                            demos=2, corpus_tasks=2, epochs=1, eval_episodes=2, horizon=8,
+                            out_dir=str(tmp_path / "runs"))  # fmt: skip
+    assert [s["alpha"] for s in sweep_spark.settings(args)] == [1.0, 0.5]
+    summary = sweep_spark.main(args)
+    assert [r["setting"]["alpha"] for r in summary["settings"]] == [1.0, 0.5]
+    assert (tmp_path / "runs" / "alpha=0.5_lr=0.001_trainable=all_steps=2_visible_ratio=0.25" / "demos").is_symlink()
+    text = (tmp_path / "results" / "sweep_spark.md").read_text()
+    assert (
+        "| frozen baseline |" in text and "| alpha 0.5, lr 0.001, trainable all, steps 2, visible_ratio 0.25 |" in text
+    )
