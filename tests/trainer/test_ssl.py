@@ -275,3 +275,44 @@ def test_bad_input(tmp_path, clips):
     np.savez(empty / "clip.npz", frames=np.zeros((0, 32, 32, 3), np.uint8))
     with pytest.raises(ValueError, match=r"(?i)frames|clips|no .*clip"):
         train(_cfg(tmp_path, empty, "simclr"))
+
+
+@pytest.mark.slow
+def test_torchrun_two_processes_equal_one_process_for_dino(tmp_path, clips):
+    """DINO under DDP: the teacher's EMA, the all-reduced centre and the draws split by rank reproduce one process.
+    (SimCLR's and MoCo v3's heads hold BatchNorm, whose batch statistics are per process, as in their papers' code
+    without SyncBatchNorm, so they are close but not equal.)"""
+    import json
+    import subprocess
+    import sys
+
+    from .test_train import cli_args, one_thread_env
+
+    # momentum 0.5: the saved teacher follows the student closely enough for the comparison to see it
+    flags = [
+        "--objective",
+        "dino",
+        "--hidden-dim",
+        "64",
+        "--proj-dim",
+        "32",
+        "--dino-out-dim",
+        "128",
+        "--momentum",
+        "0.5",
+    ]
+    one = config(tmp_path / "one", clips, steps=3, save_every=3)
+    two = config(tmp_path / "two", clips, steps=3, save_every=3)
+    subprocess.run([sys.executable, "-m", "spark_gym.trainer", *cli_args(one), *flags], check=True,
+                   env=one_thread_env(), capture_output=True, timeout=600)  # fmt: skip
+    torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2"]
+    out = subprocess.run([*torchrun, "-m", "spark_gym.trainer", *cli_args(two), *flags], env=one_thread_env(),
+                         capture_output=True, text=True, timeout=900)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    a, b = load_encoder(Path(one.out_dir) / "encoder"), load_encoder(Path(two.out_dir) / "encoder")
+    assert a.provenance["trainer"] == "dino"
+    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        torch.testing.assert_close(x, y, atol=1e-5, rtol=1e-4, msg=name)
+    la = [h["loss"] for h in json.loads((Path(one.out_dir) / "history.json").read_text())]
+    lb = [h["loss"] for h in json.loads((Path(two.out_dir) / "history.json").read_text())]
+    np.testing.assert_allclose(la, lb, rtol=1e-5)
