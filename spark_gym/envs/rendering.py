@@ -26,11 +26,12 @@ def gl_error(exc: BaseException) -> RuntimeError:
     )
 
 
-# Cameras whose GL context is open. MuJoCo's EGL module frees its display in an atexit hook; a context
-# still open then prints "Exception ignored ... EGLError" when collected at exit. Our hook is registered
-# after the first context exists (so after MuJoCo's hook) and atexit runs hooks last-in first-out.
+# Cameras whose GL context is open. MuJoCo's EGL module, and dm_control's when a DMC env is imported later,
+# terminate the EGL display in atexit hooks; a context still open then prints "Exception ignored ... EGLError" at
+# exit. atexit runs hooks last-in first-out, so ours is moved to the end of the list whenever a context is made:
+# it then runs before every hook registered by then (a first version registered it once, and dm_control's hook,
+# registered after it, tore EGL down first).
 _OPEN: weakref.WeakSet[Camera] = weakref.WeakSet()
-_exit_hook = False
 
 
 def _close_open_cameras() -> None:
@@ -95,13 +96,11 @@ class Camera:
 
     def render(self, data: Any) -> np.ndarray:
         """The current frame of ``data``: uint8 (size, size, 3), a fresh array."""
-        global _exit_hook
         if self._renderer is None:
             self._renderer = self._make()
             _OPEN.add(self)
-            if not _exit_hook:
-                atexit.register(_close_open_cameras)
-                _exit_hook = True
+            atexit.unregister(_close_open_cameras)
+            atexit.register(_close_open_cameras)
         self._renderer.update_scene(data, camera=self._view())
         frame = self._renderer.render()
         return np.ascontiguousarray(frame[::-1, ::-1]) if self.flip else frame

@@ -63,9 +63,19 @@ def test_flip_and_pickle(model_data):
         flipped.close()
 
 
-@pytest.mark.parametrize("env_id", ["SparkGym/Metaworld-reach-v0", "SparkGym/DMC-cartpole-balance-v0"])
-def test_env_left_open_exits_without_tracebacks(env_id):
-    code = f"import gymnasium as gym, spark_gym\nenv = gym.make({env_id!r}, image_size=16)\nenv.reset(seed=0)\n"
+@pytest.mark.parametrize(
+    "env_ids",
+    [
+        ["SparkGym/Metaworld-reach-v0"],
+        ["SparkGym/DMC-cartpole-balance-v0"],
+        # dm_control registers its own EGL teardown when first imported, after the Meta-World camera exists
+        ["SparkGym/Metaworld-reach-v0", "SparkGym/DMC-cartpole-balance-v0"],
+    ],
+)
+def test_envs_left_open_exit_without_tracebacks(env_ids):
+    code = "import gymnasium as gym, spark_gym\nenvs = []\n" + "".join(
+        f"envs.append(gym.make({env_id!r}, image_size=16))\nenvs[-1].reset(seed=0)\n" for env_id in env_ids
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180)
     assert out.returncode == 0
     assert "Exception ignored" not in out.stderr and "Traceback" not in out.stderr, out.stderr[-1500:]
