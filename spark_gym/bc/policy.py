@@ -15,6 +15,8 @@ class BCPolicy(nn.Module):
         hidden: hidden widths, e.g. (256, 256, 256).
         activation: ``"relu"`` or ``"tanh"``.
         batchnorm: BatchNorm1d on the input (running statistics are used in eval mode).
+        last_layer_scale: the action head's initial weights and bias are multiplied by this (mjrl's
+            ``BatchNormMLP``, which R3M and CortexBench train, uses 1e-2: the policy starts near zero actions).
 
     Example:
         >>> policy = BCPolicy(192 * 3 + 4, 4, (256, 256, 256))
@@ -23,7 +25,13 @@ class BCPolicy(nn.Module):
     """
 
     def __init__(
-        self, input_dim: int, action_dim: int, hidden: tuple[int, ...], activation: str = "relu", batchnorm: bool = True
+        self,
+        input_dim: int,
+        action_dim: int,
+        hidden: tuple[int, ...],
+        activation: str = "relu",
+        batchnorm: bool = True,
+        last_layer_scale: float = 1e-2,
     ) -> None:
         super().__init__()
         act = {"relu": nn.ReLU, "tanh": nn.Tanh}[activation]
@@ -32,7 +40,11 @@ class BCPolicy(nn.Module):
         for size in hidden:
             layers += [nn.Linear(width, size), act()]
             width = size
-        layers.append(nn.Linear(width, action_dim))
+        head = nn.Linear(width, action_dim)
+        with torch.no_grad():
+            head.weight.mul_(last_layer_scale)
+            head.bias.mul_(last_layer_scale)
+        layers.append(head)
         self.net = nn.Sequential(*layers)
         self.input_dim, self.action_dim = input_dim, action_dim
 

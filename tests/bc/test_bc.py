@@ -141,6 +141,18 @@ def test_batchnorm_policies_evaluate_in_eval_mode():
     torch.testing.assert_close(policy(x[:1]), policy(x)[:1])  # no dependence on the rest of the batch
 
 
+def test_action_head_starts_at_a_hundredth_of_its_default_init():
+    # mjrl's BatchNormMLP (R3M, CortexBench) multiplies the last layer's initial weights and bias by 1e-2.
+    torch.manual_seed(3)
+    scaled = BCPolicy(6, 2, (8, 8))
+    torch.manual_seed(3)
+    plain = BCPolicy(6, 2, (8, 8), last_layer_scale=1.0)
+    head, reference = scaled.net[-1], plain.net[-1]
+    torch.testing.assert_close(head.weight, 1e-2 * reference.weight)
+    torch.testing.assert_close(head.bias, 1e-2 * reference.bias)
+    torch.testing.assert_close(scaled.net[1].weight, plain.net[1].weight)  # the hidden layers keep theirs
+
+
 def test_bad_input(demos, tmp_path):
     with pytest.raises(ValueError, match=r"BC preset 'cortexbench-metaword' is unknown\. Did you mean"):
         preset("cortexbench-metaword")
