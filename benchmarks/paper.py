@@ -60,7 +60,7 @@ class Args:
     """Encoders pretrained from scratch (saved directories, e.g. runs/pretrain-sim/dino/encoder), each evaluated
     frozen on the same tasks and seeds: the rows of Table 4."""
     post_steps: int | None = None
-    """Override the post-training steps."""
+    """Override the post-training steps (instead of the paper profile's 50 epochs)."""
     out_dir: str | None = None
     """Run folder (default ``runs/paper-<profile>``)."""
     publish: bool = True
@@ -96,9 +96,10 @@ def profile_config(profile: str, encoder: str, out_dir: Path) -> StudyConfig:
             conditions=("baseline", "spark", "mae", "siammae"),
             preset="paper",
             image_size=224,
-            # Section 4.2: AdamW, batch 1536, 224 px, 8-block 512-wide decoder; 50 Kinetics epochs x 4 repeats.
+            # Section 4.2: AdamW, batch 1536, 224 px, 8-block decoder (width 512: ours, the paper leaves it open); 50
+            # Kinetics-400 epochs with 4 repeats per clip (200 effective): ~31.3k steps for its ~240k clips.
             post=PostTraining(
-                steps=20_000,
+                epochs=50,
                 batch_size=1536,
                 lr=1.5e-4,
                 warmup_steps=1000,
@@ -130,7 +131,8 @@ def main(args: Args) -> list[dict]:
             cfg = replace(cfg, seeds=args.seeds)
         if args.post_data or args.post_steps:
             cfg = replace(cfg, post=replace(cfg.post, data=args.post_data or cfg.post.data,
-                                            steps=args.post_steps or cfg.post.steps))  # fmt: skip
+                                            steps=args.post_steps or cfg.post.steps,
+                                            epochs=None if args.post_steps else cfg.post.epochs))  # fmt: skip
         if args.profile == "paper" and not cfg.post.data:
             raise SystemExit("the paper profile post-trains on Kinetics-400: pass --post-data <video folder>")
         records.append(run_study(cfg))
@@ -153,7 +155,8 @@ def publish(profile: str, records: list[dict]) -> None:
         demos = cfg["demos"] or "the preset's"
         parts.append(
             f"## {encoder}\n\nBC seeds {list(cfg['seeds'] or [])}, {demos} demos per task, "
-            f"post-training {cfg['post']['steps']} steps x {cfg['post']['batch_size']} pairs; "
+            f"post-training {cfg['post'].get('epochs') or cfg['post']['steps']} "
+            f"{'epochs' if cfg['post'].get('epochs') else 'steps'} x {cfg['post']['batch_size']} pairs; "
             f"{machine['cpus']} CPUs, torch threads {machine['torch_threads']}; "
             f"wall {record['meta']['seconds']:.0f} s (this run; steps reused from an earlier run take ~0 s in "
             "`timings_s`).\n\n"

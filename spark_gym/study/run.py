@@ -184,7 +184,8 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
         timings["clips_s"] = time.perf_counter() - tick
         for condition in trained:
             tick = time.perf_counter()
-            console.print(f"[bold]post-training[/] {cfg.encoder} with {condition}: {cfg.post.steps} steps x "
+            length = f"{cfg.post.epochs} epochs" if cfg.post.epochs else f"{cfg.post.steps} steps"
+            console.print(f"[bold]post-training[/] {cfg.encoder} with {condition}: {length} x "
                           f"{cfg.post.batch_size} pairs on {data}")  # fmt: skip
             encoder_dir, history = post_train(cfg.encoder, condition, data, out / "encoders" / condition, cfg.post,
                                               image_size=image_size, progress=cfg.progress)  # fmt: skip

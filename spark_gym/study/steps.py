@@ -93,6 +93,7 @@ class PostTraining:
 
     Attributes:
         steps: optimizer steps.
+        epochs: passes over the video's clips instead of ``steps`` (``SparkConfig.epochs``; the paper: 50).
         batch_size: pairs per step.
         lr: base learning rate for 256 pairs (the run uses lr * batch_size / 256).
         warmup_steps: linear warm-up.
@@ -111,6 +112,7 @@ class PostTraining:
     """
 
     steps: int = 300
+    epochs: float | None = None
     batch_size: int = 32
     lr: float = 1.5e-3
     warmup_steps: int = 30
@@ -180,13 +182,14 @@ def post_train(encoder: str, objective: str, data: Sequence[str], out: str | os.
         ),
         batch_size=cfg.batch_size,
         steps=cfg.steps,
+        epochs=cfg.epochs,
         lr=cfg.lr,
-        warmup_steps=min(cfg.warmup_steps, cfg.steps - 1),
+        warmup_steps=cfg.warmup_steps if cfg.epochs else min(cfg.warmup_steps, cfg.steps - 1),
         device=cfg.device,
         precision=cfg.precision,
         seed=seed,
-        save_every=max(50, cfg.steps // 4),
-        log_every=max(1, min(10, cfg.steps // 10)),
+        save_every=500 if cfg.epochs else max(50, cfg.steps // 4),
+        log_every=10 if cfg.epochs else max(1, min(10, cfg.steps // 10)),
         progress=progress,
     )
     result = train(run)

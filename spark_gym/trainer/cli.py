@@ -43,7 +43,7 @@ def plan(cfg: SparkConfig) -> dict:
     from spark_gym.encoders import load_encoder
 
     from .objective import build_model
-    from .train import Dist, build_data
+    from .train import Dist, build_data, steps_for_epochs
 
     model = build_model(load_encoder(cfg.encoder), cfg.objective, cfg.loss, cfg.ssl)
     dataset, step_plan = build_data(cfg, Dist())
@@ -55,7 +55,8 @@ def plan(cfg: SparkConfig) -> dict:
         "flops_per_pair_forward": flops,
         "flops_per_step_train_estimate": model.train_flops_per_sample() * cfg.batch_size,
         "clips": len(dataset),
-        "steps": cfg.steps,
+        "steps": cfg.steps if cfg.epochs is None else steps_for_epochs(cfg.epochs, step_plan),
+        "epochs": cfg.epochs,
         "steps_per_epoch": step_plan.steps_per_epoch,
         "batch_size": cfg.batch_size,
         "lr": cfg.lr * cfg.batch_size / 256,

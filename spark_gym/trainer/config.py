@@ -44,7 +44,12 @@ class SparkConfig:
     """Pairs per optimizer step, over all processes (the paper: 1536). Must be a multiple of
     sampling.repeats x world size."""
     steps: int = 1000
-    """Optimizer steps."""
+    """Optimizer steps (ignored when ``epochs`` is set)."""
+    epochs: float | None = None
+    """Passes over the clips; when set, ``steps = round(epochs * clips / (batch_size / sampling.repeats))`` with the
+    data's usable clip count. Each clip gives ``sampling.repeats`` pairs per pass (repeated sampling), so the paper's
+    50 Kinetics-400 epochs x 4 repeats (200 effective) at batch 1536 are ``epochs=50``: about 31.3k steps for its
+    ~240k clips."""
     lr: float = 1.5e-4
     """Base learning rate for a batch of 256 pairs; the run uses lr * batch_size / 256."""
     min_lr_ratio: float = 0.01
@@ -107,6 +112,8 @@ class SparkConfig:
                 )
         if not self.data:
             raise ValueError("SparkConfig.data is empty; pass video folders, list files or .npz frame arrays")
+        if self.epochs is not None and not self.epochs > 0:
+            raise ValueError(f"SparkConfig.epochs={self.epochs!r} must be > 0 (passes over the clips), or None")
         for name in ("steps", "batch_size", "accum_steps", "log_every", "save_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"SparkConfig.{name}={getattr(self, name)} must be >= 1")

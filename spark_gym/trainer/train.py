@@ -118,6 +118,11 @@ def build_data(cfg: SparkConfig, dist: Dist) -> tuple[PairDataset, StepPlan]:
     return dataset, plan
 
 
+def steps_for_epochs(epochs: float, plan: StepPlan) -> int:
+    """Optimizer steps of ``epochs`` passes over the clips: ``round(epochs * clips / clips per step)``, at least 1."""
+    return max(1, round(epochs * plan.num_clips / plan.clips_per_step))
+
+
 def _batches(dataset: PairDataset, plan: StepPlan, start: int, stop: int, cfg: SparkConfig) -> Iterator[Any]:
     sampler = [mb.tolist() for step in range(start, stop) for mb in plan.micro_batches(step)]
     loader = torch.utils.data.DataLoader(
@@ -191,8 +196,10 @@ def train(cfg: SparkConfig) -> TrainResult:
     model = build_model(load_encoder(cfg.encoder, device=device), cfg.objective, cfg.loss, cfg.ssl).to(device)
     model.set_checkpointing(cfg.activation_checkpointing)
     optimizer = build_optimizer(model, cfg)
-    scheduler = build_scheduler(optimizer, cfg)
     dataset, plan = build_data(cfg, dist)
+    if cfg.epochs is not None:
+        cfg = dataclasses.replace(cfg, steps=steps_for_epochs(cfg.epochs, plan))
+    scheduler = build_scheduler(optimizer, cfg)
     start, history = 0, []
     existing = ckpt.list_checkpoints(folder) if cfg.resume else []
     if existing:

@@ -116,6 +116,17 @@ def test_result_works_in_the_observation_wrapper(tmp_path, clips):
         env.close()
 
 
+def test_epochs_set_the_steps_from_the_clip_count(tmp_path, clips):
+    # 4 clips, batch 8 = 2 clips x 4 repeats per step: one epoch is 2 steps, so 2.5 epochs are 5 steps
+    result = train(config(tmp_path, clips, epochs=2.5, steps=999))
+    assert [h["step"] for h in result.history] == [1, 2, 3, 4, 5]
+    written = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert written["steps"] == 5 and written["epochs"] == 2.5
+    assert load_encoder(result.encoder_dir).provenance["steps"] == 5
+    with pytest.raises(ValueError, match=r"epochs=0 must be > 0"):
+        config(tmp_path, clips, epochs=0).validate()
+
+
 def test_kill_minus_9_then_resume_matches_an_uninterrupted_run(tmp_path, clips):
     reference = config(tmp_path / "a", clips, steps=9, save_every=3)
     subprocess.run(
