@@ -11,6 +11,8 @@ Stages (each resumes what an earlier, interrupted run left):
    encoder and its random-weight twin, written to ``<out>/probe.json``.
 4. ``ship`` (``--ship vit-mini-sim``): the encoder directory copied into ``spark_gym/encoders/weights/<name>/`` with a
    model card (``card.json`` and ``README.md``: data, objective, steps, wall time, seed, commit, SHA-256, probe).
+5. ``report``: every objective probed in ``out_dir`` side by side (probe R^2, steps, wall time, images/s, final loss)
+   in ``benchmarks/results/pretrain_sim.{md,json}`` and their loss curves in ``pretrain_sim.png``.
 
 Example:
     python benchmarks/pretrain_sim.py --objective mae --steps 20000              # corpus, train, probe
@@ -42,7 +44,7 @@ PROBE_TASKS = (
     "SparkGym/Metaworld-drawer-open-v0",
     "SparkGym/Metaworld-hammer-v0",
 )
-STAGES = ("corpus", "train", "probe", "ship")
+STAGES = ("corpus", "train", "probe", "ship", "report")
 PROBE_DIMS = 7
 """The probe's targets: Meta-World's state[:7] (hand xyz, gripper, object xyz); the full 39-d state's later dims
 (quaternions, the previous step, the goal) barely vary within 2 held-out episodes and swing the R^2 mean."""
@@ -304,6 +306,76 @@ Notes: {json.dumps(card["notes"])}
 """
 
 
+def report_stage(args: Args) -> Path:
+    """All probed objectives of ``out_dir`` in one table, JSON and loss-curve figure under benchmarks/results/."""
+    from spark_gym.plotting import subplots
+
+    out = Path(args.out_dir)
+    rows = []
+    for probe_path in sorted(out.glob("probe-*.json")):
+        probe = json.loads(probe_path.read_text())
+        run = out / probe["objective"]
+        history = json.loads((run / "history.json").read_text())
+        config = json.loads((run / "config.json").read_text())
+        wall = json.loads((run / "wall_time.json").read_text())["seconds"]
+        rows.append({
+            "objective": probe["objective"], "steps": config["steps"], "batch_size": config["batch_size"],
+            "wall_time_s": round(wall, 1), "images_per_s": round(config["steps"] * config["batch_size"] / wall, 1),
+            "final_loss": history[-1]["loss"], "probe": probe, "history": history,
+        })  # fmt: skip
+    if not rows:
+        raise SystemExit(f"no probe-*.json in {out}: run the probe stage first")
+    corpus = json.loads((Path(args.corpus_dir) / "corpus.json").read_text())
+    random = rows[0]["probe"]
+    tasks = [r["task"] for r in random["rows"] if r["encoder"] == "random"]
+    head = (
+        "| encoder | steps x batch | wall (min) | images/s (whole run) | "
+        + " | ".join(t.split("-", 1)[1].removesuffix("-v0") for t in tasks)
+        + " | mean R² state[:7] | mean R² full state |"
+    )
+    lines = [
+        "# Sim-foundation pretraining: held-out probe on the paper tasks",
+        "",
+        f"vit-mini (D=128, 4 blocks, 64 px) from scratch on the non-paper corpus ({corpus['clips']} clips, "
+        f"{corpus['frames']} frames of {len(corpus['tasks'])} tasks at {corpus['image_size']} px); ridge probe from "
+        "CLS to Meta-World's state[:7] (hand xyz, gripper, object xyz) on expert demos of the 5 paper tasks, last 20% "
+        "of episodes scored; 1 torch thread per run, two runs side by side on the 2-core VM.",
+        "",
+        head,
+        "|---" * (6 + len(tasks)) + "|",
+    ]
+
+    def cells(label: str, probe: dict) -> str:
+        per_task = {r["task"]: r["r2"] for r in probe["rows"] if r["encoder"] == label}
+        return " | ".join(f"{per_task[t]:.3f}" for t in tasks)
+
+    lines.append(f"| {random['random']} (random twin) | – | – | – | {cells('random', random)} | "
+                 f"{random['mean_r2']['random']:.3f} | {random['mean_r2_full_state']['random']:.3f} |")  # fmt: skip
+    for row in rows:
+        probe = row["probe"]
+        lines.append(
+            f"| {row['objective']} | {row['steps']} x {row['batch_size']} | {row['wall_time_s'] / 60:.0f} | "
+            f"{row['images_per_s']:.0f} | {cells('pretrained', probe)} | {probe['mean_r2']['pretrained']:.3f} | "
+            f"{probe['mean_r2_full_state']['pretrained']:.3f} |"
+        )
+    results = REPO / "benchmarks" / "results"
+    results.mkdir(parents=True, exist_ok=True)
+    (results / "pretrain_sim.md").write_text("\n".join(lines) + "\n\n![loss curves](pretrain_sim.png)\n")
+    slim = [{k: v for k, v in row.items() if k != "history"} for row in rows]
+    (results / "pretrain_sim.json").write_text(json.dumps(slim, indent=1))
+    made = subplots(len(rows), figsize=(3.6 * len(rows), 3.0))
+    if made is not None:
+        fig, axes = made
+        for ax, row in zip(axes[0], rows, strict=True):
+            ax.plot([h["step"] for h in row["history"]], [h["loss"] for h in row["history"]], lw=0.8)
+            ax.set_title(f"{row['objective']}: training loss", fontsize=9)
+            ax.set_xlabel("step")
+        fig.tight_layout()
+        fig.savefig(results / "pretrain_sim.png", dpi=110)
+    print("\n".join(lines))
+    return results / "pretrain_sim.md"
+
+
 def main(args: Args) -> None:
     import torch
 
@@ -322,6 +394,8 @@ def main(args: Args) -> None:
     if "ship" in stages:
         path = Path(args.out_dir) / f"probe-{args.objective}.json"
         ship_stage(args, probe or json.loads(path.read_text()))
+    if "report" in stages:
+        report_stage(args)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ class EncodersCommand:
     """List the encoder presets."""
 
     pretrained: bool | None = None
-    """Only presets with Hub weights (True) or only random ones (False); all by default."""
+    """Only presets with trained weights, Hub or shipped (True), or only random ones (False); all by default."""
 
 
 def list_presets(cmd: EncodersCommand) -> None:
@@ -26,7 +26,9 @@ def list_presets(cmd: EncodersCommand) -> None:
         table.add_column(column)
     for name in list_encoders(pretrained=cmd.pretrained):
         p = PRESETS[name]
-        weights = f"hf:{p.hub_id}" if p.hub_id else f"random (seed {p.seed})"
+        weights = (
+            f"hf:{p.hub_id}" if p.hub_id else f"shipped: {p.weights_dir}" if p.weights else f"random (seed {p.seed})"
+        )
         table.add_row(
             name, p.family, str(p.embed_dim), str(p.patch_size), str(p.preprocess.image_size), weights, p.description
         )

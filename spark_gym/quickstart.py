@@ -1,14 +1,15 @@
 """``spark-gym quickstart``: the main job end to end, offline, on this machine's CPU.
 
-Scripted expert demos of one Meta-World task (their frames are also the rollout video), SPARK post-training of a
-small embedded encoder on that video, then behaviour cloning on the frozen features of the baseline encoder and of
-the SPARK-adapted one, with the same demos and seeds, and the probe of each against the true state. Prints the
-comparison table and writes ``results.json``, ``tables.md`` and ``bars.png``.
+Scripted expert demos of one Meta-World task; SPARK post-training of a small pretrained encoder that ships in the
+package (``vit-mini-sim``) on rollout video of *other* Meta-World tasks (the paper tasks held out, as Kinetics holds
+no robot task); then behaviour cloning on the frozen features of the baseline encoder and of the SPARK-adapted one,
+with the same demos and seeds, and the probe of each against the true state. Prints the comparison table with IQM
+and 95% bootstrap confidence intervals and writes ``results.json``, ``tables.md`` and ``bars.png``.
 
-The default encoder has random weights (nothing can be downloaded here): the numbers show the pipeline working and
-what post-training does to a random ViT on this task, not what SPARK does to a pretrained foundation model. Real
-runs: ``--encoder clip-b16`` (or dinov2-b14, siglip-b16, theia-b16) with weights downloaded from the Hub, and
-``benchmarks/paper.py --profile paper``.
+``vit-mini-sim`` was pretrained here from scratch (its model card: ``spark-gym encoders``, ``card.json``), so it is
+a small foundation model of this simulated world, not CLIP or DINOv2: nothing can be downloaded here. Real runs:
+``--encoder clip-b16`` (or dinov2-b14, siglip-b16, theia-b16) with weights downloaded from the Hub, and
+``benchmarks/paper.py --profile paper``; ``--encoder vit-mini-random`` is the random-weight twin.
 """
 
 from __future__ import annotations
@@ -23,14 +24,16 @@ class QuickstartConfig:
 
     task: str = "SparkGym/Metaworld-drawer-open-v0"
     """A registered task with a scripted expert (``spark-gym envs --paper-only``)."""
-    encoder: str = "vit-mini-random"
+    encoder: str = "vit-mini-sim"
     """The encoder to start from: a preset, ``hf:<id>`` or a saved directory."""
-    seeds: tuple[int, ...] = (100, 200)
+    seeds: tuple[int, ...] = (100, 200, 300)
     """BC training seeds (the same for both encoders)."""
     demos: int = 25
     """Expert demos (CortexBench: 25)."""
     post_steps: int = 300
     """SPARK post-training steps (32 pairs each)."""
+    corpus_tasks: int = 15
+    """Non-paper Meta-World tasks whose rollouts are the post-training video (4 clips each)."""
     epochs: int = 40
     """BC epochs (CortexBench: 100; fewer here to fit the CPU budget)."""
     eval_every: int = 20
@@ -53,18 +56,11 @@ def run(cfg: QuickstartConfig) -> dict[str, Any]:
 
     from .study import PostTraining, StudyConfig, run_study
 
-    random_weights = cfg.encoder.endswith("-random")
     Console().print(
         Panel(
-            f"encoder [bold]{cfg.encoder}[/]"
-            + (" (random weights, embedded: nothing is downloaded)" if random_weights else "")
-            + f" on [bold]{cfg.task}[/], BC seeds {list(cfg.seeds)}.\n"
-            "Real runs use --encoder clip-b16 / dinov2-b14 / siglip-b16 with weights downloaded from the Hub"
-            + (
-                ", so read these numbers as the pipeline working, not as SPARK's effect on a foundation model."
-                if random_weights
-                else "."
-            ),
+            f"encoder [bold]{cfg.encoder}[/] {describe_encoder(cfg.encoder)} on [bold]{cfg.task}[/], BC seeds "
+            f"{list(cfg.seeds)}; post-training video: rollouts of {cfg.corpus_tasks} other Meta-World tasks.\n"
+            "Real runs use --encoder clip-b16 / dinov2-b14 / siglip-b16 with weights downloaded from the Hub.",
             title="spark-gym quickstart: baseline vs SPARK",
         )
     )
@@ -79,8 +75,37 @@ def run(cfg: QuickstartConfig) -> dict[str, Any]:
         eval_every=cfg.eval_every,
         eval_episodes=cfg.eval_episodes,
         horizon=cfg.horizon,
-        post=PostTraining(steps=cfg.post_steps),
+        post=PostTraining(steps=cfg.post_steps, video="corpus", corpus_tasks=cfg.corpus_tasks),
         threads=cfg.threads,
         out_dir=cfg.out_dir,
     )
     return run_study(study)
+
+
+def describe_encoder(spec: str) -> str:
+    """What the encoder is, in a phrase for the banner (from a shipped preset's model card)."""
+    from .encoders.registry import PRESETS, model_card
+
+    preset = PRESETS.get(spec)
+    if preset is None:
+        return ""
+    if preset.is_random:
+        return (
+            "(random weights, embedded: read the numbers as the pipeline working, not as SPARK's effect on a "
+            "foundation model)"
+        )
+    card = model_card(spec)
+    if card is None:
+        return "(pretrained)"
+    data = card["data"]
+    r2 = card.get("probe", {}).get("mean_r2", {})
+    probe = (
+        f"; held-out probe R^2 {r2['pretrained']:.3f} vs {r2['random']:.3f} for its random-weight twin"
+        if {"pretrained", "random"} <= set(r2)
+        else ""
+    )
+    return (
+        f"({card['architecture']} pretrained here from scratch with {card['objective']}, {card['train']['steps']} "
+        f"steps, on {data['frames']} frames of {len(data['tasks'])} non-paper tasks; shipped, nothing downloaded"
+        f"{probe})"
+    )

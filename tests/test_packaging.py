@@ -119,6 +119,8 @@ def test_wheel_installs_wrappers_as_a_subpackage(wheel):
     assert "spark_gym/encoders/loading.py" in names
     assert "spark_gym/envs/metaworld.py" in names and "spark_gym/trainer/train.py" in names
     assert "spark_gym/py.typed" in names
+    for shipped in ("model.safetensors", "config.json", "spark_encoder.json", "card.json", "README.md"):
+        assert f"spark_gym/encoders/weights/vit-mini-sim/{shipped}" in names, shipped
     # Every subpackage of the tree is in the wheel (pyproject lists them by hand).
     for init in sorted((ROOT / "spark_gym").rglob("__init__.py")):
         assert str(init.relative_to(ROOT)) in names, f"{init.parent.name} missing from pyproject's packages"
@@ -141,10 +143,11 @@ def test_wheel_works_in_a_clean_venv(wheel, tmp_path):
         "from spark_gym.encoders import load_encoder\n"
         "enc = load_encoder('vit-micro-random')\n"
         "print(tuple(enc(np.zeros((1, 32, 32, 3), np.uint8)).cls.shape))\n"
+        "print(tuple(load_encoder('vit-mini-sim')(np.zeros((1, 64, 64, 3), np.uint8)).cls.shape))\n"
         "import importlib.util\n"
         "print(importlib.util.find_spec('wrappers'))\n"
     )
     out = subprocess.run([str(python), "-c", code], check=True, capture_output=True, text=True, cwd=tmp_path)
-    assert out.stdout.split() == ["(1,", "64)", "None"]
+    assert out.stdout.split() == ["(1,", "64)", "(1,", "128)", "None"]
     cli = subprocess.run([str(env_dir / "bin" / "spark-gym"), "encoders"], check=True, capture_output=True, text=True)
     assert "vit-tiny-random" in cli.stdout

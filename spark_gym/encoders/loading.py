@@ -86,6 +86,8 @@ def load_encoder(
 def _load_preset(preset: EncoderPreset, trust_remote_code: bool | None) -> SparkEncoder:
     if preset.is_random:
         return build_random(preset)
+    if preset.weights_dir is not None:
+        return load_shipped(preset)
     remote = preset.remote_code if trust_remote_code is None else trust_remote_code
     encoder = _load_hf(preset.hub_id or "", source=preset.name, trust_remote_code=remote, fallback=preset.preprocess)
     encoder.base = preset.name
@@ -111,6 +113,19 @@ def build_random(preset: EncoderPreset) -> SparkEncoder:
         base=preset.name,
         provenance={"weights": f"random (seed {preset.seed})"},
     )
+
+
+def load_shipped(preset: EncoderPreset) -> SparkEncoder:
+    """A preset whose weights ship in the package (``spark_gym/encoders/weights/<name>``), offline."""
+    folder = preset.weights_dir
+    if folder is None or not (folder / META_FILE).exists():
+        raise EncoderLoadError(
+            f"encoder {preset.name!r}: its shipped weights are missing from this install ({folder}); reinstall "
+            "spark-gym, or regenerate them with benchmarks/pretrain_sim.py --ship " + preset.name
+        )
+    encoder = _load_directory(folder, trust_remote_code=False)
+    encoder.source = encoder.base = preset.name
+    return encoder
 
 
 # -- Hugging Face ------------------------------------------------------------------------------

@@ -10,7 +10,11 @@ from __future__ import annotations
 
 import difflib
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+"""Where the shipped presets' weights live inside the package."""
 
 FAMILIES = ("clip", "siglip", "dinov2", "vit")
 
@@ -73,11 +77,13 @@ class EncoderPreset:
         embed_dim: width D of the CLS and patch features.
         patch_size: patch side, pixels.
         preprocess: input resolution and normalisation.
-        hub_id: Hugging Face repository of pretrained weights, or ``None`` for random presets.
+        hub_id: Hugging Face repository of pretrained weights, or ``None`` for random and shipped presets.
         config: backend config kwargs for random presets (weights drawn with ``seed``).
         seed: torch seed for random initialisation.
         remote_code: the repository needs ``trust_remote_code`` (Theia).
         description: one line for listings.
+        weights: for presets whose weights ship inside the package, the folder under
+            ``spark_gym/encoders/weights/`` (a ``save_pretrained`` directory with its ``card.json``).
     """
 
     name: str
@@ -90,10 +96,16 @@ class EncoderPreset:
     seed: int = 0
     remote_code: bool = False
     description: str = ""
+    weights: str | None = None
 
     @property
     def is_random(self) -> bool:
-        return self.hub_id is None
+        return self.hub_id is None and self.weights is None
+
+    @property
+    def weights_dir(self) -> Path | None:
+        """The shipped weights' directory, or ``None`` for Hub and random presets."""
+        return None if self.weights is None else WEIGHTS_DIR / self.weights
 
     @property
     def num_patches(self) -> int:
@@ -239,6 +251,16 @@ _PRESETS: list[EncoderPreset] = [
         config=_dinov2_config(768, 12, 12, 518, 14),
         description="dinov2-b14's architecture, random weights (seed 0)",
     ),
+    # Shipped in the package: pretrained here, offline (benchmarks/pretrain_sim.py; the model card is card.json).
+    EncoderPreset(
+        "vit-mini-sim",
+        "vit",
+        128,
+        8,
+        _imagenet_pre(64, None),
+        weights="vit-mini-sim",
+        description="vit-mini pretrained from scratch on rollout video of the 68 non-paper tasks (shipped; card.json)",
+    ),
     # Test-sized: milliseconds per forward.
     EncoderPreset(
         "vit-mini-random",
@@ -294,10 +316,19 @@ def list_encoders(*, pretrained: bool | None = None) -> list[str]:
     """Names of the encoder presets.
 
     Args:
-        pretrained: ``True`` for presets with Hub weights only, ``False`` for random ones only,
-            ``None`` for all.
+        pretrained: ``True`` for presets with trained weights only (from the Hub or shipped in the package),
+            ``False`` for random ones only, ``None`` for all.
     """
     return [p.name for p in _PRESETS if pretrained is None or p.is_random != pretrained]
+
+
+def model_card(name: str) -> dict[str, Any] | None:
+    """The model card (``card.json``) of a shipped preset, or ``None`` for other presets and missing weights."""
+    import json
+
+    folder = get_preset(name).weights_dir
+    card = None if folder is None else folder / "card.json"
+    return json.loads(card.read_text()) if card is not None and card.exists() else None
 
 
 def get_preset(name: str) -> EncoderPreset:
