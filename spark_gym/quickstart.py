@@ -20,10 +20,11 @@ from typing import Any
 
 @dataclass
 class QuickstartConfig:
-    """Demos -> SPARK post-training -> BC with the baseline vs the SPARK encoder (about 14 minutes on 2 CPU cores)."""
+    """Demos -> SPARK post-training -> BC with the baseline vs the SPARK encoder (about 12 minutes on 2 CPU cores)."""
 
-    task: str = "SparkGym/Metaworld-drawer-open-v0"
-    """A registered task with a scripted expert (``spark-gym envs --paper-only``)."""
+    task: str = "SparkGym/Metaworld-hammer-v0"
+    """A registered task with a scripted expert (``spark-gym envs --paper-only``). Hammer, because the pretrained
+    encoder's frozen baseline already solves drawer-open (96.7%), which leaves post-training nothing to show."""
     encoder: str = "vit-mini-sim"
     """The encoder to start from: a preset, ``hf:<id>`` or a saved directory."""
     seeds: tuple[int, ...] = (100, 200, 300)
