@@ -22,7 +22,6 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import shutil
@@ -212,14 +211,6 @@ def probe_stage(args: Args) -> dict:
     return record
 
 
-def sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def ship_stage(args: Args, probe: dict) -> Path:
     """Copy the encoder into the package and write its card."""
     run_dir = Path(args.out_dir) / args.objective
@@ -231,7 +222,9 @@ def ship_stage(args: Args, probe: dict) -> Path:
     corpus = json.loads((Path(args.corpus_dir) / "corpus.json").read_text())
     wall = json.loads((run_dir / "wall_time.json").read_text())["seconds"]
     commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
-    files = {p.name: sha256(p) for p in sorted(staging.iterdir()) if p.is_file()}
+    from spark_gym.bc.dataset import file_fingerprint
+
+    files = {p.name: file_fingerprint(p) for p in sorted(staging.iterdir()) if p.is_file()}
     card = {
         "name": args.ship,
         "architecture": args.base,

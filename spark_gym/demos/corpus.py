@@ -228,8 +228,12 @@ def build_corpus(cfg: CorpusConfig, *, progress: bool = False) -> Path:
     if bar is not None:
         bar.close()
     held_out = [info.env_id for info in ENV_TABLE if info.paper]
-    frames_total = sum(int(np.load(p, mmap_mode="r")["frames"].shape[0]) for p in sorted(out.glob("*.npz")))
-    manifest = {**cfg_dict, "held_out": held_out, "tasks": tasks, "clips": len(list(out.glob("*.npz"))),
+    from spark_gym.trainer.data import FrameArrays
+
+    # Headers only: np.load of an .npz inflates each whole clip just to read its length.
+    clips = FrameArrays(out)
+    frames_total = sum(clips.num_frames(i) for i in range(len(clips)))
+    manifest = {**cfg_dict, "held_out": held_out, "tasks": tasks, "clips": len(clips),
                 "frames": frames_total}  # fmt: skip
     staging = out / f".corpus.{os.getpid()}.json"
     staging.write_text(json.dumps(manifest, indent=1))
