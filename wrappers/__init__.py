@@ -1,12 +1,26 @@
 """Gymnasium wrappers that turn pixel observations into compact encoder features.
 
 Installed as ``spark_gym.wrappers`` (the folder sits at the repository's top level). Importing it
-loads gymnasium and numpy only; torch and the encoder load when a wrapper is built.
+loads gymnasium and numpy only; torch and the encoder load when a pipeline is built.
+
+- :class:`FeaturePipeline`: pixels -> policy input (layout, encoder, history, proprio), online and offline.
+- :class:`SparkObservationWrapper` / :class:`SparkVectorObservationWrapper`: thin shells over it.
+- :func:`resolve_layout` / :class:`PixelLayout`: where an observation space keeps its pixels and proprio.
 """
 
 from __future__ import annotations
 
+from ._features import AUTO, PixelLayout, resolve_layout
 from .observation import SparkObservationWrapper
+from .pipeline import FeaturePipeline, check_options
 from .vector import SparkVectorObservationWrapper
 
-__all__ = ["SparkObservationWrapper", "SparkVectorObservationWrapper"]
+__all__ = [
+    "AUTO",
+    "FeaturePipeline",
+    "PixelLayout",
+    "SparkObservationWrapper",
+    "SparkVectorObservationWrapper",
+    "check_options",
+    "resolve_layout",
+]

@@ -8,16 +8,8 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
-from .encoding import FrameEncoder
-from .features import (
-    AUTO,
-    FeatureHistory,
-    assemble,
-    encoder_spec_string,
-    feature_space,
-    resolve_layout,
-    validate_options,
-)
+from ._features import AUTO
+from .pipeline import FeaturePipeline, batch_one, unbatch
 
 
 class SparkObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -68,43 +60,27 @@ class SparkObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise TypeError(f"{owner} wraps a single env; for a vector env use SparkVectorObservationWrapper")
         if not isinstance(env, gym.Env):
             raise TypeError(f"{owner}: env must be a gymnasium.Env, got {type(env).__name__}")
-        spec = encoder_spec_string(encoder, owner)
-        validate_options(frame_stack, fusion, output, owner)
-        self.layout = resolve_layout(
-            env.observation_space,
-            render_mode=env.render_mode,
-            pixel_key=pixel_key,
-            proprio_key=proprio_key,
-            owner=owner,
-        )
-        self.frames = FrameEncoder(
-            encoder, device=device, dtype=dtype, channels_first=self.layout.channels_first, owner=owner
-        )
-        gym.utils.RecordConstructorArgs.__init__(
-            self,
-            encoder=spec,
-            pixel_key=self.layout.pixel_key,
-            proprio_key=self.layout.proprio_key,
-            frame_stack=int(frame_stack),
-            fusion=fusion,
-            device=self.frames.device,
-            dtype=self.frames.dtype_name,
-            output=output,
-        )
+        self.pipeline = FeaturePipeline(
+            env.observation_space, encoder, num_envs=1, pixel_key=pixel_key, proprio_key=proprio_key,
+            frame_stack=frame_stack, fusion=fusion, device=device, dtype=dtype, output=output,
+            render_mode=env.render_mode, allow_render=True, owner=owner,
+        )  # fmt: skip
+        gym.utils.RecordConstructorArgs.__init__(self, **self.pipeline.options())
         gym.Wrapper.__init__(self, env)
         self.output = output
-        self.features_dim = int(frame_stack) * self.frames.embed_dim
-        self.history = FeatureHistory(1, int(frame_stack), self.frames.embed_dim, fusion)
-        self.observation_space = feature_space(self.features_dim, self.layout, output)
+        self.layout = self.pipeline.layout
+        self.features_dim = self.pipeline.features_dim
+        self.observation_space = self.pipeline.observation_space
 
     @property
     def encoder(self) -> Any:
         """The ``SparkEncoder`` in use (shared)."""
-        return self.frames.encoder
+        return self.pipeline.encoder
 
-    def _pixels(self, obs: Any) -> np.ndarray:
+    def _rendered(self) -> np.ndarray | None:
+        """This step's frame as a batch of one when the env's frames come from ``render()``, else ``None``."""
         if self.layout.source != "render":
-            return self.layout.pixels(obs)
+            return None
         frame = self.env.render()
         if not isinstance(frame, np.ndarray) or frame.ndim != 3 or frame.shape[-1] != 3 or frame.dtype != np.uint8:
             got = getattr(frame, "shape", type(frame).__name__)
@@ -112,25 +88,13 @@ class SparkObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"{type(self).__name__}: env.render() returned {got}; expected a uint8 (H, W, 3) frame "
                 "(render_mode='rgb_array')"
             )
-        return frame
-
-    def _wrap(self, obs: Any, features: np.ndarray, *, reset: bool) -> Any:
-        if reset:
-            self.history.reset(features)
-        else:
-            self.history.push(features)
-        proprio = self.layout.proprio(obs)
-        batched = assemble(self.history.fused(), None if proprio is None else np.asarray(proprio)[None], self.output)
-        if self.output == "dict":
-            return {key: value[0] for key, value in batched.items()}
-        return batched[0]
+        return frame[None]
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
-        features = self.frames(self._pixels(obs)[None])
-        return self._wrap(obs, features, reset=True), info
+        return unbatch(self.pipeline.reset(batch_one(obs), pixels=self._rendered())), info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
-        features = self.frames(self._pixels(obs)[None])
-        return self._wrap(obs, features, reset=False), reward, terminated, truncated, info
+        inputs, _ = self.pipeline.step(batch_one(obs), pixels=self._rendered())
+        return unbatch(inputs), reward, terminated, truncated, info

@@ -56,8 +56,7 @@ def main(args: Args) -> list[dict]:
 
     import spark_gym  # noqa: F401
     from spark_gym.encoders import load_encoder
-    from spark_gym.wrappers import SparkVectorObservationWrapper
-    from spark_gym.wrappers.encoding import FrameEncoder
+    from spark_gym.wrappers import FeaturePipeline, SparkVectorObservationWrapper
 
     kwargs = {"vector_kwargs": {"context": "spawn"}} if args.mode == "async" else {}
     envs = gym.make_vec(args.env_id, num_envs=args.num_envs, vectorization_mode=args.mode,
@@ -69,7 +68,7 @@ def main(args: Args) -> list[dict]:
     encoder = load_encoder(args.encoder, device=args.device)
     rows = []
     for dtype in args.dtypes:
-        encode = FrameEncoder(encoder, device=None, dtype=dtype, channels_first=False, owner="benchmark")
+        encode = FeaturePipeline(envs.single_observation_space, encoder, num_envs=args.num_envs, dtype=dtype).encode
 
         def forward(encode=encode):
             encode(frames)

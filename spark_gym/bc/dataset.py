@@ -1,5 +1,6 @@
 """BC training data from a demo file: per-frame encoder features cached on disk, then the policy inputs (history
-and proprio, built exactly as the online wrappers build them) and the action targets.
+and proprio, from the same :class:`~spark_gym.wrappers.FeaturePipeline` the online wrappers run) and the action
+targets.
 
 The cache holds one float32 (T+1, D) array of CLS features per episode, keyed by a hash of everything that decides
 them: the encoder's weights and preprocessing, the demo file, the camera, the image size and the compute dtype. A
@@ -13,6 +14,7 @@ import json
 import logging
 import os
 import socket
+import warnings
 import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -21,11 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from spark_gym.wrappers.features import FeatureHistory
-
 LOG = logging.getLogger(__name__)
 DEFAULT_CACHE = Path(os.environ.get("SPARK_GYM_CACHE", Path.home() / ".cache" / "spark-gym")) / "features"
-ENCODE_BATCH = 64
 
 
 def encoder_fingerprint(encoder: Any) -> str:
@@ -116,7 +115,7 @@ def cached_features(
         dtype: ``"float32"`` or ``"bfloat16"`` encoder compute.
         cache_dir: cache folder (default ``$SPARK_GYM_CACHE/features`` or ``~/.cache/spark-gym/features``).
     """
-    from spark_gym.wrappers.encoding import FrameEncoder
+    from spark_gym.wrappers import FeaturePipeline
 
     folder = Path(cache_dir) if cache_dir is not None else DEFAULT_CACHE
     # The episode count is part of the key: runs that use the first n episodes of one file get their own entry.
@@ -135,11 +134,8 @@ def cached_features(
             )
         return CachedFeatures(features, path, from_cache=True, frames_encoded=0)
     frames = episode_frames(demo_path, episodes, env_id, env_kwargs, camera, image_size)
-    encode = FrameEncoder(encoder, device=None, dtype=dtype, channels_first=False, owner="spark_gym.bc")
-    features = []
-    for clip in frames:
-        parts = [encode(clip[start : start + ENCODE_BATCH]) for start in range(0, len(clip), ENCODE_BATCH)]
-        features.append(np.concatenate(parts).astype(np.float32))
+    pipeline = FeaturePipeline.for_frames(encoder, image_size, dtype=dtype, owner="spark_gym.bc")
+    features = [pipeline.episode_features(clip) for clip in frames]
     folder.mkdir(parents=True, exist_ok=True)
     _remove_stale_staging(folder, key)
     staging = folder / f".{key}.{socket.gethostname()}.{os.getpid()}.tmp.npz"
@@ -181,18 +177,13 @@ def _alive(pid: int) -> bool:
 
 
 def history_inputs(features: np.ndarray, frame_stack: int, fusion: str) -> np.ndarray:
-    """The wrappers' fused history at every step of one episode: (T+1, D) -> (T+1, frame_stack * D).
+    """Deprecated alias of :func:`spark_gym.wrappers.pipeline.fused_history` (use
+    ``FeaturePipeline.episode_inputs``, which also appends the proprio)."""
+    from spark_gym.wrappers.pipeline import fused_history
 
-    Row t is what ``SparkObservationWrapper(frame_stack, fusion)`` returns after t steps: reset fills the history
-    with frame 0, each step pushes the new frame (the wrappers' own :class:`FeatureHistory` does the work).
-    """
-    history = FeatureHistory(1, frame_stack, features.shape[1], fusion)
-    history.reset(features[:1])
-    rows = [history.fused()[0]]
-    for t in range(1, len(features)):
-        history.push(features[t : t + 1])
-        rows.append(history.fused()[0])
-    return np.stack(rows).astype(np.float32)
+    warnings.warn("history_inputs is deprecated; use FeaturePipeline.episode_inputs or wrappers.pipeline.fused_history",
+                  DeprecationWarning, stacklevel=2)  # fmt: skip
+    return fused_history(features, frame_stack, fusion)
 
 
 def chunk_targets(actions: np.ndarray, chunk: int) -> np.ndarray:

@@ -88,14 +88,7 @@ def evaluate(
     envs = make_eval_envs(env_id, env_kwargs, num_envs, oracle=oracle)
     horizon = protocol.horizon or envs.envs[0].spec.max_episode_steps
     if not oracle:
-        envs = SparkVectorObservationWrapper(
-            envs,
-            encoder=encoder,
-            proprio_key="proprio" if protocol.proprio else None,
-            frame_stack=protocol.frame_stack,
-            fusion=protocol.fusion,
-            dtype=dtype,
-        )
+        envs = SparkVectorObservationWrapper(envs, encoder=encoder, **{**protocol.pipeline_options(), "dtype": dtype})
     space = envs.single_action_space
     policy.eval()
     records: list[dict[str, Any]] = []

@@ -123,6 +123,16 @@ class BCProtocol:
         """Side envs and demos render at, pixels: ``image_size``, or more when ``centre_crop`` keeps a part."""
         return self.image_size if self.centre_crop is None else round(self.image_size / self.centre_crop)
 
+    def pipeline_options(self) -> dict[str, object]:
+        """The :class:`~spark_gym.wrappers.FeaturePipeline` settings of this protocol, one dict for the offline
+        training inputs and the online evaluation wrapper alike (so they cannot drift apart)."""
+        return {
+            "proprio_key": "proprio" if self.proprio else None,
+            "frame_stack": self.frame_stack,
+            "fusion": self.fusion,
+            "dtype": "float32",
+        }
+
     @property
     def step_based(self) -> bool:
         return self.steps is not None

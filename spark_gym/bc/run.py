@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .dataset import cached_features, history_inputs, training_arrays
+from .dataset import cached_features, training_arrays
 from .evaluate import EvalResult, evaluate
 from .policy import BCPolicy
 from .protocols import BCProtocol
@@ -112,12 +112,19 @@ def load_training_data(
         return x, y, env_kwargs, {"source": "oracle-state", "state_dim": int(x.shape[1])}
     if camera is None:
         raise ValueError(f"no camera for {meta.env_id!r}: set the protocol's camera")
+    from spark_gym.wrappers import FeaturePipeline
+
+    options = protocol.pipeline_options()
+    pipeline = FeaturePipeline.for_frames(encoder, protocol.render_size, episodes[0].proprio.shape[1], **options)
     cached = cached_features(
         demos, episodes, encoder, env_id=meta.env_id, env_kwargs=meta.env_kwargs, camera=camera,
-        image_size=protocol.render_size, cache_dir=cache_dir,
+        image_size=protocol.render_size, dtype=str(options["dtype"]), cache_dir=cache_dir,
     )  # fmt: skip
-    inputs = [history_inputs(f, protocol.frame_stack, protocol.fusion) for f in cached.features]
-    x, y = training_arrays(inputs, proprio, [ep.actions for ep in episodes], protocol.chunk)
+    # The same pipeline as the online evaluation's wrapper: rows equal the observations it returns.
+    use_proprio = pipeline.layout.proprio_key is not None
+    inputs = [pipeline.episode_inputs(features=f, proprio=ep.proprio if use_proprio else None)
+              for f, ep in zip(cached.features, episodes, strict=True)]  # fmt: skip
+    x, y = training_arrays(inputs, None, [ep.actions for ep in episodes], protocol.chunk)
     info = {"cache": str(cached.path), "from_cache": cached.from_cache, "frames_encoded": cached.frames_encoded}
     return x, y, env_kwargs, info
 

@@ -11,7 +11,7 @@ import gymnasium as gym
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-from spark_gym.wrappers.features import AUTO, encoder_spec_string, validate_options
+from spark_gym.wrappers import AUTO, check_options
 
 from .vec_env import SparkVecEnvWrapper
 
@@ -83,8 +83,7 @@ def make_sb3_env(
     if vec_env not in VEC_ENVS:
         raise ValueError(f"make_sb3_env: vec_env={vec_env!r} is unknown; use 'dummy' or 'subproc'")
     # Fail on bad options before any worker process starts.
-    encoder_spec_string(encoder, "make_sb3_env")
-    validate_options(frame_stack, fusion, "flat", "make_sb3_env")
+    check_options(encoder, frame_stack, fusion, "flat", "make_sb3_env")
     venv = make_vec_env(
         functools.partial(_make_env, env_id),
         n_envs=n_envs,

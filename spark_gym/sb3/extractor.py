@@ -10,7 +10,7 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-from spark_gym.wrappers.features import AUTO, resolve_layout
+from spark_gym.wrappers import AUTO, resolve_layout
 
 from .vec_env import require_image_space
 

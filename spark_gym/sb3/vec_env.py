@@ -8,18 +8,9 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
-from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
-from spark_gym.wrappers.encoding import FrameEncoder
-from spark_gym.wrappers.features import (
-    AUTO,
-    FeatureHistory,
-    assemble,
-    encoder_spec_string,
-    feature_space,
-    resolve_layout,
-    validate_options,
-)
+from spark_gym.wrappers import AUTO, FeaturePipeline, check_options
 
 _PIXEL_HINT = (
     "give each env pixel observations, e.g. make_vec_env(env_id, env_kwargs=dict(render_mode='rgb_array'), "
@@ -64,7 +55,7 @@ class SparkVecEnvWrapper(VecEnvWrapper):
 
     Attributes:
         features_dim: ``frame_stack * D``, the width of the encoder part of an observation.
-        layout: where the pixels and proprioception sit (:class:`spark_gym.wrappers.features.PixelLayout`).
+        layout: where the pixels and proprioception sit (:class:`spark_gym.wrappers.PixelLayout`).
 
     Example:
         >>> from stable_baselines3 import PPO
@@ -96,70 +87,39 @@ class SparkVecEnvWrapper(VecEnvWrapper):
             else:
                 fix = "wrap a single env as DummyVecEnv([lambda: env]) or build envs with make_sb3_env"
             raise TypeError(f"{owner} wraps a stable_baselines3 VecEnv, got {kind}; {fix}")
-        self.encoder_spec = encoder_spec_string(encoder, owner)
-        validate_options(frame_stack, fusion, "flat", owner)
+        check_options(encoder, frame_stack, fusion, "flat", owner)
         require_image_space(venv.observation_space, owner)
         # Attributes are assigned (never read) before VecEnvWrapper.__init__: reads go through its __getattr__.
-        self.layout = resolve_layout(
-            venv.observation_space,
-            render_mode=None,
-            pixel_key=pixel_key,
-            proprio_key=proprio_key,
-            owner=owner,
-            allow_render=False,
-        )
-        self.frames = FrameEncoder(
-            encoder, device=device, dtype=dtype, channels_first=self.layout.channels_first, owner=owner
-        )
-        self.frame_stack = int(frame_stack)
+        self.pipeline = FeaturePipeline(
+            venv.observation_space, encoder, num_envs=venv.num_envs, pixel_key=pixel_key, proprio_key=proprio_key,
+            frame_stack=frame_stack, fusion=fusion, device=device, dtype=dtype, owner=owner,
+        )  # fmt: skip
+        self.encoder_spec = self.pipeline.encoder_spec
+        self.layout = self.pipeline.layout
+        self.frame_stack = self.pipeline.frame_stack
         self.fusion = fusion
-        self.features_dim = self.frame_stack * self.frames.embed_dim
-        self.history = FeatureHistory(venv.num_envs, self.frame_stack, self.frames.embed_dim, fusion)
-        super().__init__(venv, observation_space=feature_space(self.features_dim, self.layout, "flat"))
+        self.features_dim = self.pipeline.features_dim
+        super().__init__(venv, observation_space=self.pipeline.observation_space)
 
     @property
     def encoder(self) -> Any:
         """The ``SparkEncoder`` in use (shared)."""
-        return self.frames.encoder
-
-    def _observe(self, obs: VecEnvObs) -> np.ndarray:
-        return assemble(self.history.fused(), self.layout.proprio(obs), "flat")
+        return self.pipeline.encoder
 
     def reset(self) -> np.ndarray:
         """Reset every sub-env; float32 (num_envs, features_dim [+ P])."""
         obs = self.venv.reset()
         self.reset_infos = self.venv.reset_infos
-        self.history.reset(self.frames(self.layout.pixels(obs)))
-        return self._observe(obs)
+        return self.pipeline.reset(obs)
 
     def step_wait(self) -> VecEnvStepReturn:
         obs, rewards, dones, infos = self.venv.step_wait()
         self.reset_infos = self.venv.reset_infos
-        features = self.frames(self.layout.pixels(obs))
         done = np.asarray(dones, dtype=bool)
-        if done.any():
-            self._encode_terminal(infos, done)
-            if not done.all():
-                self.history.push(features[~done], ~done)
-            # The observation of a finished sub-env is already its next episode's first frame.
-            self.history.reset(features[done], done)
-        else:
-            self.history.push(features)
-        return self._observe(obs), rewards, dones, infos
-
-    def _encode_terminal(self, infos: list[dict[str, Any]] | tuple[dict[str, Any], ...], done: np.ndarray) -> None:
-        """Replace ``terminal_observation`` of the finished sub-envs by their features, in one forward."""
-        index = [int(i) for i in np.flatnonzero(done) if "terminal_observation" in infos[i]]
-        if not index:
-            return
-        terminal = [infos[i]["terminal_observation"] for i in index]
-        features = self.frames(np.stack([self.layout.pixels(o) for o in terminal]))
-        # A scratch history holding the finished envs' rows: the terminal frame is pushed onto the history
-        # as it stood, without touching the live one (which restarts with the new episode's frame).
-        scratch = FeatureHistory(len(index), self.frame_stack, self.frames.embed_dim, self.fusion)
-        scratch.buffer[:] = self.history.buffer[index]
-        scratch.push(features)
-        proprio = None if self.layout.proprio_key is None else np.stack([self.layout.proprio(o) for o in terminal])
-        wrapped = assemble(scratch.fused(), proprio, "flat")
-        for row, i in enumerate(index):
-            infos[i]["terminal_observation"] = wrapped[row]
+        # SB3 resets a finished sub-env inside step_wait: its observation is already the next episode's first.
+        final_obs = {int(i): infos[i]["terminal_observation"] for i in np.flatnonzero(done)
+                     if "terminal_observation" in infos[i]}  # fmt: skip
+        inputs, final = self.pipeline.step(obs, done, final_obs)
+        for i, value in final.items():
+            infos[i]["terminal_observation"] = value
+        return inputs, rewards, dones, infos

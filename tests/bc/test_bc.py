@@ -14,6 +14,7 @@ from spark_gym.bc import BCProtocol, preset, run_bc
 from spark_gym.bc.dataset import cached_features, chunk_targets, history_inputs
 from spark_gym.bc.policy import BCPolicy
 from spark_gym.encoders import load_encoder
+from spark_gym.wrappers.pipeline import fused_history
 
 ENV = "SparkGym/Metaworld-reach-v0"
 pytestmark = pytest.mark.sim
@@ -62,13 +63,15 @@ def test_history_inputs_match_a_hand_computation():
     def frames(t: int, k: int) -> list[np.ndarray]:
         return [features[max(0, t - k + 1 + i)] for i in range(k)]  # oldest first; reset repeats frame 0
 
-    concat = history_inputs(features, 3, "concat")
-    flare = history_inputs(features, 3, "flare")
+    concat = fused_history(features, 3, "concat")
+    flare = fused_history(features, 3, "flare")
     for t in range(6):
         f = frames(t, 3)
         np.testing.assert_array_equal(concat[t], np.concatenate(f))
         np.testing.assert_allclose(flare[t], np.concatenate([f[1] - f[0], f[2] - f[1], f[2]]), rtol=1e-6)
-    np.testing.assert_array_equal(history_inputs(features, 1, "flare"), features)
+    np.testing.assert_array_equal(fused_history(features, 1, "flare"), features)
+    with pytest.warns(DeprecationWarning, match="history_inputs is deprecated"):
+        np.testing.assert_array_equal(history_inputs(features, 3, "flare"), flare)  # the old name, for one release
 
 
 def test_chunk_targets_repeat_the_last_action():
@@ -133,6 +136,33 @@ def test_a_damaged_cache_entry_is_named_removed_and_recomputed(demos, tmp_path, 
     for a, b in zip(first.features, again.features, strict=True):
         np.testing.assert_array_equal(a, b)
     assert cached_features(demos, episodes, encoder, **kwargs).from_cache  # the new entry reads back
+
+
+def test_offline_training_inputs_equal_the_online_observations_of_a_replay(demos, tmp_path):
+    """BC's offline rows (feature cache -> pipeline) against the evaluation wrapper stepping the demo's own actions
+    from its own seed: equal to the bit, history (frame_stack 3, flare) and proprio included."""
+    import gymnasium as gym
+
+    from spark_gym.bc.run import load_training_data
+    from spark_gym.demos.storage import load_demos
+    from spark_gym.wrappers import SparkVectorObservationWrapper
+
+    protocol = tiny()
+    assert (protocol.frame_stack, protocol.fusion, protocol.proprio) == (3, "flare", True)
+    encoder = load_encoder("vit-micro-random")
+    x, _, env_kwargs, _ = load_training_data(demos, protocol, encoder=encoder, env_id=ENV, cache_dir=tmp_path)
+    episode = load_demos(demos)[1]
+    offline = x[len(x) // 2 :][:20]  # episode 1 (both episodes have 500 steps), its first 20 inputs
+    envs = SparkVectorObservationWrapper(gym.make_vec(ENV, num_envs=1, vectorization_mode="sync", **env_kwargs),
+                                         encoder=encoder, **protocol.pipeline_options())  # fmt: skip
+    try:
+        obs, _ = envs.reset(seed=episode.seed)
+        online = [obs[0]]
+        for action in episode.actions[: len(offline) - 1]:
+            online.append(envs.step(action[None])[0][0])
+    finally:
+        envs.close()
+    np.testing.assert_array_equal(np.stack(online), offline)
 
 
 def test_views_the_file_lacks_are_rerendered_from_the_stored_states(demos):

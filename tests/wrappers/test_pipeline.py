@@ -1,0 +1,106 @@
+"""``FeaturePipeline``: offline rows equal the online wrappers' observations for the same recorded episode; the
+final observations and partial resets of vector envs; its errors."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from spark_gym.encoders import load_encoder
+from spark_gym.wrappers import FeaturePipeline, SparkObservationWrapper, SparkVectorObservationWrapper
+
+from .conftest import ENCODER, Tap, VectorTap, pendulum_dict, pendulum_vec
+
+pytestmark = pytest.mark.sim
+
+
+@pytest.mark.parametrize("output", ["flat", "dict"])
+@pytest.mark.parametrize(("frame_stack", "fusion"), [(1, "concat"), (3, "concat"), (3, "flare")])
+def test_episode_inputs_equal_the_single_wrapper_online(closing, frame_stack, fusion, output):
+    tap = Tap(pendulum_dict())
+    env = SparkObservationWrapper(tap, encoder=ENCODER, proprio_key="state", frame_stack=frame_stack, fusion=fusion,
+                                  output=output)  # fmt: skip
+    closing.append(env)
+    obs, _ = env.reset(seed=3)
+    online, frames, state = [obs], [tap.last["pixels"]], [tap.last["state"]]
+    for _ in range(8):
+        obs, *_ = env.step(np.zeros(1, np.float32))
+        online.append(obs)
+        frames.append(tap.last["pixels"])
+        state.append(tap.last["state"])
+    offline = env.pipeline.episode_inputs(np.stack(frames), np.stack(state))
+    if output == "dict":
+        for key in ("features", "proprio"):
+            np.testing.assert_array_equal(np.stack([o[key] for o in online]), offline[key])
+    else:
+        np.testing.assert_array_equal(np.stack(online), offline)
+        assert offline.dtype == np.float32 and offline.shape == (9, frame_stack * 64 + 4)
+    # From cached features instead of frames: the same rows.
+    features = env.pipeline.episode_features(np.stack(frames))
+    again = env.pipeline.episode_inputs(features=features, proprio=np.stack(state))
+    np.testing.assert_array_equal(again["features"] if output == "dict" else again,
+                                  offline["features"] if output == "dict" else offline)  # fmt: skip
+
+
+def test_episode_inputs_equal_each_sub_env_of_the_vector_wrapper(closing):
+    tap = VectorTap(pendulum_vec(2))
+    envs = SparkVectorObservationWrapper(tap, encoder=ENCODER, proprio_key="state", frame_stack=2, fusion="flare")
+    closing.append(envs)
+    obs, _ = envs.reset(seed=[1, 2])
+    online, frames, state = [obs], [tap.last["pixels"]], [tap.last["state"]]
+    for _ in range(5):
+        obs, _, term, trunc, _ = envs.step(np.zeros((2, 1), np.float32))
+        assert not (term | trunc).any()  # a short, upright start: no autoreset inside the compared steps
+        online.append(obs)
+        frames.append(tap.last["pixels"])
+        state.append(tap.last["state"])
+    online_rows, frames, state = np.stack(online), np.stack(frames), np.stack(state)
+    for i in range(2):
+        offline = envs.pipeline.episode_inputs(frames[:, i], state[:, i])
+        np.testing.assert_array_equal(online_rows[:, i], offline)
+
+
+def test_final_observations_are_encoded_on_the_history_before_the_reset():
+    encoder = load_encoder(ENCODER)
+    space = spaces.Dict({"pixels": spaces.Box(0, 255, (32, 32, 3), np.uint8)})
+    pipe = FeaturePipeline(space, encoder, num_envs=2, frame_stack=2)
+    rng = np.random.default_rng(0)
+    f = [{"pixels": rng.integers(0, 256, (2, 32, 32, 3), dtype=np.uint8)} for _ in range(3)]
+    last = {"pixels": rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)}
+    pipe.reset(f[0])
+    pipe.step(f[1])
+    inputs, final = pipe.step(f[2], done=np.array([False, True]), final_obs={1: last})
+    enc = pipe.encode
+    assert list(final) == [1]
+    np.testing.assert_array_equal(final[1], np.concatenate([enc(f[1]["pixels"])[1], enc(last["pixels"][None])[0]]))
+    np.testing.assert_array_equal(inputs[0], np.concatenate([enc(f[1]["pixels"])[0], enc(f[2]["pixels"])[0]]))
+    restarted = enc(f[2]["pixels"])[1]
+    np.testing.assert_array_equal(inputs[1], np.concatenate([restarted, restarted]))  # a new history
+
+
+def test_for_frames_matches_a_registered_env_space():
+    env = gym.make("SparkGym/Metaworld-reach-v0", image_size=32)
+    try:
+        online = FeaturePipeline(env.observation_space, ENCODER, frame_stack=3, fusion="flare")
+    finally:
+        env.close()
+    offline = FeaturePipeline.for_frames(ENCODER, 32, proprio_dim=4, frame_stack=3, fusion="flare")
+    assert online.observation_space.shape == offline.observation_space.shape == (3 * 64 + 4,)
+    assert online.options() == offline.options()
+
+
+def test_bad_input():
+    space = spaces.Dict({"pixels": spaces.Box(0, 255, (32, 32, 3), np.uint8)})
+    pipe = FeaturePipeline(space, ENCODER)
+    with pytest.raises(ValueError, match="takes frames or features"):
+        pipe.episode_inputs()
+    with pytest.raises(ValueError, match=r"features must be \(T \+ 1, 64\)"):
+        pipe.episode_inputs(features=np.zeros((3, 5), np.float32))
+    with pytest.raises(ValueError, match="takes no proprio"):
+        pipe.episode_inputs(features=np.zeros((3, 64), np.float32), proprio=np.zeros((3, 4), np.float32))
+    with pytest.raises(ValueError, match="frame_stack=0 must be >= 1"):
+        FeaturePipeline(space, ENCODER, frame_stack=0)
+    with pytest.raises(ValueError, match="holds no image"):
+        FeaturePipeline(spaces.Box(-1, 1, (4,)), ENCODER)
