@@ -16,9 +16,9 @@ This subpackage imports torch, numpy and ``spark_gym.encoders`` only (no gymnasi
 from __future__ import annotations
 
 from .baselines import MAEModel, SiamMAEModel
-from .config import SparkConfig
-from .model import SparkLossConfig, SparkModel
-from .objective import OBJECTIVES, build_model
+from .config import OBJECTIVES, SparkConfig, SparkLossConfig
+from .factory import build_model
+from .model import SparkModel
 from .sources import register_source
 from .train import TrainResult, train
 

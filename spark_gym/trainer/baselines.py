@@ -22,9 +22,9 @@ import torch.nn.functional as F
 
 from spark_gym.encoders import SparkEncoder
 
+from .config import SparkLossConfig
 from .decoder import CrossDecoder, SparkDecoder
-from .model import SparkLossConfig, _encoder_macs, _gather, patch_distance
-from .objective import PostTrainingObjective
+from .objective import PostTrainingObjective, encoder_macs, gather_tokens, patch_distance
 
 __all__ = ["MAEModel", "ReconstructionOutput", "SiamMAEModel", "patchify"]
 
@@ -96,7 +96,8 @@ class _PixelReconstruction(PostTrainingObjective):
 
     def _loss(self, images: torch.Tensor, masked_idx: torch.Tensor, pred: torch.Tensor) -> tuple[torch.Tensor, ...]:
         with torch.no_grad():
-            target = _gather(patchify(self.encoder.pixel_values(images).float(), self.encoder.patch_size), masked_idx)
+            pixels = patchify(self.encoder.pixel_values(images).float(), self.encoder.patch_size)
+            target = gather_tokens(pixels, masked_idx)
             if self.cfg.normalize_targets:
                 target = F.layer_norm(target, (target.shape[-1],), eps=1e-6)
         return patch_distance(pred, target, self.cfg.distance_da).mean(), target
@@ -141,7 +142,7 @@ class MAEModel(_PixelReconstruction):
 
     def flops_per_sample(self) -> int:
         """Forward FLOPs per sample: f_theta on K patches plus the decoder (see :meth:`SparkModel.flops_per_sample`)."""
-        return 2 * _encoder_macs(self.encoder, self.num_visible) + self.decoder.flops(self.num_visible)
+        return 2 * encoder_macs(self.encoder, self.num_visible) + self.decoder.flops(self.num_visible)
 
 
 class SiamMAEModel(_PixelReconstruction):
@@ -189,5 +190,5 @@ class SiamMAEModel(_PixelReconstruction):
     def flops_per_sample(self) -> int:
         """Forward FLOPs per sample: f_theta on all N patches of x_t and K of x_{t+k}, plus the cross decoder."""
         patches = self.encoder.num_patches
-        encoders = _encoder_macs(self.encoder, patches) + _encoder_macs(self.encoder, self.num_visible)
+        encoders = encoder_macs(self.encoder, patches) + encoder_macs(self.encoder, self.num_visible)
         return 2 * encoders + self.decoder.flops(self.num_visible)

@@ -42,7 +42,7 @@ def plan(cfg: SparkConfig) -> dict:
     """What a run would do, without training: model sizes, FLOPs per pair, data and schedule."""
     from spark_gym.encoders import load_encoder
 
-    from .objective import build_model
+    from .factory import build_model
     from .train import Dist, build_data, steps_for_epochs
 
     model = build_model(load_encoder(cfg.encoder), cfg.objective, cfg.loss, cfg.ssl)

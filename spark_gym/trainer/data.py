@@ -2,7 +2,8 @@
 
 A :class:`ClipSource` is a collection of clips (:class:`VideoFolder` for video files, :class:`FrameArrays` for
 ``.npz`` rollouts, :class:`ArrayClips` for arrays in memory). :class:`PairDataset` turns one clip into ``repeats``
-pairs per item (the paper's repeated sampling), with randomness a pure function of ``(seed, epoch, index)``.
+pairs per item (the paper's repeated sampling), with randomness a pure function of ``(seed, epoch, index)``. How pairs
+are drawn is :class:`PairSampling`, a plain config kept in :mod:`spark_gym.trainer.config` (re-exported here).
 
 Example:
     >>> dataset = PairDataset(VideoFolder("kinetics400/train"), PairSampling())
@@ -18,7 +19,6 @@ import math
 import os
 import zipfile
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -28,6 +28,7 @@ import torch.nn.functional as F
 
 from spark_gym.errors import DependencyNotInstalled
 
+from .config import PairSampling, check_fps
 from .video import VIDEO_EXTENSIONS, ClipReadError, VideoFolder, frame_indices
 
 __all__ = [
@@ -86,12 +87,6 @@ def _check_layout(shape: tuple[int, ...], dtype: np.dtype, what: str) -> None:
         raise ValueError(f"{what} has shape {shape}; frames must be uint8 (T, H, W, 3) with T >= 1{hint}")
 
 
-def _check_fps(fps: Any, what: str) -> float:
-    if isinstance(fps, bool) or not isinstance(fps, (int, float, np.integer, np.floating)) or not fps > 0:
-        raise ValueError(f"{what} must be a positive number of frames per second, got {fps!r}")
-    return float(fps)
-
-
 class ArrayClips:
     """Clips held in memory, e.g. simulator rollouts.
 
@@ -115,9 +110,9 @@ class ArrayClips:
                 raise ValueError(
                     f"fps has {len(fps)} entries for {len(self.clips)} clips; pass one number or one per clip"
                 )
-            self.rates = [_check_fps(f, f"fps[{i}]") for i, f in enumerate(fps)]
+            self.rates = [check_fps(f, f"fps[{i}]") for i, f in enumerate(fps)]
         else:
-            self.rates = [_check_fps(fps, "fps")] * len(self.clips)
+            self.rates = [check_fps(fps, "fps")] * len(self.clips)
 
     def __len__(self) -> int:
         return len(self.clips)
@@ -166,7 +161,7 @@ class FrameArrays:
     """
 
     def __init__(self, paths: Sequence[str | Path] | str | Path, *, fps: float = 30.0, key: str = "frames") -> None:
-        self.default_fps = _check_fps(fps, "fps")
+        self.default_fps = check_fps(fps, "fps")
         if not isinstance(key, str) or not key:
             raise TypeError(f"key must be the array's name inside each file, e.g. 'frames', got {key!r}")
         self.key = key
@@ -214,7 +209,7 @@ class FrameArrays:
         if dtype is None:
             raise ValueError(f"{str(path)!r} has no array {self.key!r} (it holds {names}); pass key=... to pick one")
         _check_layout(shape, dtype, f"{path}[{self.key!r}]")
-        rate = self.default_fps if fps is None else _check_fps(float(np.asarray(fps).reshape(-1)[0]), f"{path} fps")
+        rate = self.default_fps if fps is None else check_fps(float(np.asarray(fps).reshape(-1)[0]), f"{path} fps")
         return int(shape[0]), rate
 
     def _meta_of(self, index: int) -> tuple[int, float]:
@@ -261,60 +256,12 @@ def _require_h5py() -> Any:
     return h5py
 
 
-@dataclass
-class PairSampling:
-    """How pairs are drawn from a clip. Offsets are in frames at ``reference_fps`` (30, the paper's rate).
-
-    ``crop_scale`` defaults to (0.5, 1.0) rather than torchvision's (0.08, 1.0): large crops keep the scene's layout,
-    which the dynamics objective needs, and a 0.9-masked target would otherwise see too little of the same scene.
-    """
-
-    min_offset: int = 4
-    max_offset: int = 96
-    reference_fps: float = 30.0
-    repeats: int = 4
-    image_size: int = 224
-    crop_scale: tuple[float, float] = (0.5, 1.0)
-    crop_ratio: tuple[float, float] = (3 / 4, 4 / 3)
-    flip: bool = True
-
-    def __post_init__(self) -> None:
-        for name in ("min_offset", "max_offset", "repeats", "image_size"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"PairSampling.{name} must be an integer >= 1, got {value!r}")
-        if self.max_offset < self.min_offset:
-            raise ValueError(
-                f"PairSampling.max_offset ({self.max_offset}) is below min_offset ({self.min_offset}); "
-                "set max_offset >= min_offset"
-            )
-        _check_fps(self.reference_fps, "PairSampling.reference_fps")
-        low, high = _pair(self.crop_scale, "crop_scale")
-        if not 0 < low <= high <= 1:
-            raise ValueError(
-                f"PairSampling.crop_scale must satisfy 0 < low <= high <= 1 (area fractions), got {(low, high)}"
-            )
-        low, high = _pair(self.crop_ratio, "crop_ratio")
-        if not 0 < low <= high:
-            raise ValueError(
-                f"PairSampling.crop_ratio must satisfy 0 < low <= high (width / height), got {(low, high)}"
-            )
-
-
-def _pair(value: Any, name: str) -> tuple[float, float]:
-    try:
-        low, high = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise TypeError(f"PairSampling.{name} must be a (low, high) pair of numbers, got {value!r}") from None
-    return low, high
-
-
 def offset_range(fps: float, sampling: PairSampling) -> tuple[int, int]:
     """``[min, max]`` offset in frames of a clip at ``fps``, converted from ``sampling``'s reference rate.
 
     Each bound is ``min_offset * fps / reference_fps`` (resp. ``max_offset``) rounded half up, at least 1.
     """
-    scale = _check_fps(fps, "fps") / sampling.reference_fps
+    scale = check_fps(fps, "fps") / sampling.reference_fps
     low = max(1, math.floor(sampling.min_offset * scale + 0.5))
     return low, max(low, math.floor(sampling.max_offset * scale + 0.5))
 

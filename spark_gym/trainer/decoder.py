@@ -19,7 +19,7 @@ import torch.utils.checkpoint
 from torch import nn
 
 if TYPE_CHECKING:
-    from .model import SparkLossConfig
+    from .config import SparkLossConfig
 
 
 def sincos_pos_embed_2d(width: int, grid_size: int) -> torch.Tensor:

@@ -11,12 +11,13 @@ Given a reference frame x_t and a target frame x_{t+k}:
 
 The paper writes L_DA and L_R as sums over patches; we take means, so alpha, the learning rate and the loss scale do
 not depend on N (the resolution or patch size) or on the visible ratio.
+
+Its hyper-parameters are :class:`SparkLossConfig`, a plain config kept in :mod:`spark_gym.trainer.config`.
 """
 
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import dataclass
 
 import torch
@@ -24,104 +25,21 @@ import torch.nn.functional as F
 
 from spark_gym.encoders import SparkEncoder
 
+from .config import DISTANCES, FROZEN_DTYPES, SparkLossConfig
 from .decoder import SparkDecoder
-from .objective import PostTrainingObjective, last_blocks
+from .objective import PostTrainingObjective, encoder_macs, gather_tokens, patch_distance
 
-__all__ = ["DISTANCES", "SparkDecoder", "SparkLossConfig", "SparkModel", "SparkOutput", "patch_distance"]
-
-DISTANCES = ("mse", "cosine", "smooth_l1")
-FROZEN_DTYPES = ("float32", "bfloat16")
-
-
-@dataclass
-class SparkLossConfig:
-    """Hyper-parameters of the SPARK objective and its decoder.
-
-    Attributes:
-        visible_ratio: r in (0, 1), the share of target patches given to the decoder as hints (the paper masks 90%).
-        alpha: weight of the retention loss L_R, >= 0. The paper only asks alpha > 0; 1.0 weighs the two per-patch
-            means equally, which with ``normalize_targets`` puts both on the same unit-variance scale.
-        distance_da: d, the per-patch distance of L_DA, one of ``DISTANCES``.
-        distance_r: d', the per-patch distance of L_R, one of ``DISTANCES``.
-        normalize_targets: layer-norm (no affine, eps 1e-6) each frozen token over D before the distance, as MAE's
-            ``norm_pix_loss``: targets become scale-free, so the loss scale does not depend on the backbone (CLIP and
-            DINOv2 tokens have a few very large channels). For L_R both sides are normalised the same way, so L_R is
-            exactly 0 where f_theta equals f_theta0.
-        decoder_width: width of the decoder's tokens (MAE's default 512); divisible by ``decoder_heads`` and by 4.
-        decoder_depth: decoder blocks (the paper: eight ViT blocks).
-        decoder_heads: attention heads per decoder block.
-        decoder_mlp_ratio: decoder MLP hidden width as a multiple of ``decoder_width``.
-        trainable: ``"all"`` trains every encoder parameter the contract uses; ``"last:<n>"`` trains only the last n
-            blocks and the modules after them (final norm, SigLIP's pooling head); embeddings stay frozen.
-        frozen_dtype: ``"float32"``, or ``"bfloat16"`` to run f_theta0 under bf16 autocast (its outputs are cast
-            back to float32).
-        mask_ratio: the masked share of the frame for the Table 6 baselines (``objective="mae"``: of x_t,
-            ``"siammae"``: of x_{t+k}); ``None`` takes each method's own default, MAE 0.75 and SiamMAE 0.95. SPARK
-            uses ``visible_ratio`` instead. The baselines reconstruct the encoder's normalised input pixels, per
-            patch layer-normed when ``normalize_targets`` (MAE's ``norm_pix_loss``), with ``distance_da``.
-    """
-
-    visible_ratio: float = 0.1
-    alpha: float = 1.0
-    distance_da: str = "mse"
-    distance_r: str = "mse"
-    normalize_targets: bool = True
-    decoder_width: int = 512
-    decoder_depth: int = 8
-    decoder_heads: int = 16
-    decoder_mlp_ratio: float = 4.0
-    trainable: str = "all"
-    frozen_dtype: str = "float32"
-    mask_ratio: float | None = None
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.visible_ratio < 1.0:
-            raise ValueError(
-                f"visible_ratio={self.visible_ratio!r} must lie strictly between 0 and 1 (the paper uses 0.1: 90% of "
-                "the target patches masked)"
-            )
-        if not self.alpha >= 0.0:
-            raise ValueError(f"alpha={self.alpha!r} must be >= 0 (the weight of the retention loss L_R; default 1.0)")
-        for name in ("distance_da", "distance_r"):
-            value = getattr(self, name)
-            if value not in DISTANCES:
-                raise ValueError(f"{name}={value!r} is not a distance; use one of {', '.join(map(repr, DISTANCES))}")
-        if self.decoder_depth < 1:
-            raise ValueError(f"decoder_depth={self.decoder_depth!r} must be >= 1 (the paper uses 8 blocks)")
-        if self.decoder_heads < 1 or self.decoder_width < 1:
-            raise ValueError(
-                f"decoder_width={self.decoder_width!r} and decoder_heads={self.decoder_heads!r} must both be >= 1"
-            )
-        if self.decoder_width % self.decoder_heads:
-            raise ValueError(
-                f"decoder_width={self.decoder_width} is not divisible by decoder_heads={self.decoder_heads}; pick a "
-                f"width that is a multiple of the heads (e.g. {self.decoder_heads * 32})"
-            )
-        if self.decoder_width % 4:
-            raise ValueError(
-                f"decoder_width={self.decoder_width} must be a multiple of 4 (the 2-D sin-cos position embeddings "
-                "split it into row/column sin/cos quarters)"
-            )
-        if not self.decoder_mlp_ratio > 0:
-            raise ValueError(f"decoder_mlp_ratio={self.decoder_mlp_ratio!r} must be > 0 (default 4.0)")
-        self.last_blocks()  # validates the trainable string
-        if self.mask_ratio is not None and not 0.0 < self.mask_ratio < 1.0:
-            raise ValueError(
-                f"mask_ratio={self.mask_ratio!r} must lie strictly between 0 and 1, or be None for the method's own "
-                "default (MAE 0.75, SiamMAE 0.95)"
-            )
-        if self.frozen_dtype not in FROZEN_DTYPES:
-            raise ValueError(
-                f"frozen_dtype={self.frozen_dtype!r} is not supported; use one of {', '.join(map(repr, FROZEN_DTYPES))}"
-            )
-
-    def last_blocks(self) -> int | None:
-        """``None`` for ``trainable="all"``, else the n of ``"last:<n>"``; ``ValueError`` for anything else."""
-        return last_blocks(self.trainable)
-
-    def num_visible(self, num_patches: int) -> int:
-        """K = floor(r N), with a 1e-9 guard so that e.g. 0.29 * 100 gives 29, not 28."""
-        return math.floor(self.visible_ratio * num_patches + 1e-9)
+# DISTANCES, FROZEN_DTYPES, SparkLossConfig (config.py) and patch_distance (objective.py) are re-exported: they were
+# defined here, and callers still import them from here.
+__all__ = [
+    "DISTANCES",
+    "FROZEN_DTYPES",
+    "SparkDecoder",
+    "SparkLossConfig",
+    "SparkModel",
+    "SparkOutput",
+    "patch_distance",
+]
 
 
 @dataclass
@@ -152,35 +70,6 @@ class SparkOutput:
     def terms(self) -> dict[str, torch.Tensor]:
         """The loss terms the trainer logs beside ``loss``."""
         return {"loss_da": self.loss_da, "loss_r": self.loss_r}
-
-
-def patch_distance(pred: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
-    """Per-patch distance between two token sets, computed in float32.
-
-    Args:
-        pred: float (B, K, D).
-        target: float (B, K, D).
-        kind: ``"mse"`` (mean over D of the squared error), ``"cosine"`` (1 - cosine similarity over D) or
-            ``"smooth_l1"`` (mean over D of the Huber loss with beta 1.0).
-
-    Returns:
-        float32 (B, K).
-    """
-    if pred.shape != target.shape:
-        raise ValueError(f"pred {tuple(pred.shape)} and target {tuple(target.shape)} must have the same shape")
-    pred, target = pred.float(), target.float()
-    if kind == "mse":
-        return (pred - target).pow(2).mean(dim=-1)
-    if kind == "cosine":
-        return 1.0 - F.cosine_similarity(pred, target, dim=-1, eps=1e-8)
-    if kind == "smooth_l1":
-        return F.smooth_l1_loss(pred, target, reduction="none", beta=1.0).mean(dim=-1)
-    raise ValueError(f"distance kind={kind!r} is unknown; use one of {', '.join(map(repr, DISTANCES))}")
-
-
-def _gather(tokens: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-    """tokens (B, N, D), index int64 (B, K) -> (B, K, D)."""
-    return torch.gather(tokens, 1, index.unsqueeze(-1).expand(-1, -1, tokens.shape[-1]))
 
 
 def _normalize(tokens: torch.Tensor) -> torch.Tensor:
@@ -260,7 +149,7 @@ class SparkModel(PostTrainingObjective):
         hints = self.encoder.forward_tokens(self.encoder.embed(x_tk), keep=visible_idx).patches
         pred = self.decoder(out_t.cls, hints, visible_idx, masked_idx)
 
-        target = _gather(v_tk, masked_idx)
+        target = gather_tokens(v_tk, masked_idx)
         u_t = out_t.patches
         if self.cfg.normalize_targets:
             target, u_t, v_t = _normalize(target), _normalize(u_t), _normalize(v_t)
@@ -287,29 +176,8 @@ class SparkModel(PostTrainingObjective):
         return self._frozen_flops() + 3 * self._learned_flops()
 
     def _frozen_flops(self) -> int:
-        return 2 * 2 * _encoder_macs(self.frozen, self.encoder.num_patches)
+        return 2 * 2 * encoder_macs(self.frozen, self.encoder.num_patches)
 
     def _learned_flops(self) -> int:
-        adapted = _encoder_macs(self.encoder, self.encoder.num_patches) + _encoder_macs(self.encoder, self.num_visible)
+        adapted = encoder_macs(self.encoder, self.encoder.num_patches) + encoder_macs(self.encoder, self.num_visible)
         return 2 * adapted + self.decoder.flops(self.num_visible)
-
-
-def _encoder_macs(encoder: SparkEncoder, kept: int) -> int:
-    """Multiply-accumulates of one encoder pass that embeds all N patches and runs the blocks on ``kept`` of them."""
-    config = encoder.backbone.config
-    width, depth = encoder.embed_dim, len(encoder.blocks)
-    if getattr(config, "intermediate_size", None):
-        mlp = 2 * width * int(config.intermediate_size)
-    elif getattr(config, "use_swiglu_ffn", False):
-        hidden = (int(width * config.mlp_ratio * 2 / 3) + 7) // 8 * 8
-        mlp = 3 * width * hidden
-    else:
-        mlp = 2 * width * int(width * config.mlp_ratio)
-    tokens = kept + (1 if encoder.family.has_cls else 0)
-    macs = encoder.num_patches * 3 * encoder.patch_size**2 * width
-    macs += depth * (tokens * (4 * width * width + mlp) + 2 * tokens * tokens * width)
-    backbone = encoder.backbone
-    if encoder.family.name == "siglip" and getattr(config, "vision_use_head", True) and hasattr(backbone, "head"):
-        # One probe query attending over the tokens: k and v projections over T, q and output for one token, MLP once.
-        macs += 2 * tokens * width * width + 2 * width * width + 2 * tokens * width + mlp
-    return macs

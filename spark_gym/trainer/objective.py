@@ -1,7 +1,10 @@
-"""What every post-training objective shares: the adapted encoder f_theta (and which of its parts train), a decoder,
-one random visible/masked patch split per sample, and parameter bookkeeping.
+"""What every post-training objective shares: the base class :class:`PostTrainingObjective` (the adapted encoder
+f_theta and which of its parts train, a decoder, one random visible/masked patch split per sample, parameter
+bookkeeping) and the tensor helpers the objectives compute with (:func:`gather_tokens`, :func:`patch_distance`,
+:func:`encoder_macs`).
 
-Objectives (``SparkConfig.objective``):
+Objectives (``SparkConfig.objective``; the names and their checks are plain config, in
+:mod:`spark_gym.trainer.config`, and :func:`~spark_gym.trainer.factory.build_model` builds one by name):
 
 * ``"spark"``: the paper's SPARK (:class:`~spark_gym.trainer.model.SparkModel`).
 * ``"mae"``: masked-autoencoding post-training of the same encoder, MAE-style pixel reconstruction
@@ -12,41 +15,91 @@ Objectives (``SparkConfig.objective``):
 * ``"dino"``, ``"mocov3"``, ``"simclr"``: the self-supervised methods of Table 4 (:mod:`spark_gym.trainer.ssl`),
   for pretraining from scratch; with ``"mae"`` and ``"siammae"`` from a random-weight preset they are Table 4's rows.
 
-All take the same ``(x_t, x_{t+k})`` pairs, optimiser and schedule, so they differ only in what is learned.
+All take the same ``(x_t, x_{t+k})`` pairs, optimiser and schedule, so they differ only in what is learned. The
+objectives' modules import this one, never the reverse, so the package has no import cycle.
 """
 
 from __future__ import annotations
 
-import re
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from spark_gym.encoders import SparkEncoder
 
-if TYPE_CHECKING:
-    from .model import SparkLossConfig
-    from .ssl import SSLConfig
+# OBJECTIVES, SSL_OBJECTIVES, check_objective, check_views and last_blocks are re-exported: they were defined here
+# before the plain configs moved to config.py, and callers still import them from here.
+from .config import DISTANCES, OBJECTIVES, SSL_OBJECTIVES, SparkLossConfig, check_objective, check_views, last_blocks
 
-OBJECTIVES = ("spark", "mae", "siammae", "dino", "mocov3", "simclr")
-SSL_OBJECTIVES = ("dino", "mocov3", "simclr")
+__all__ = [
+    "OBJECTIVES",
+    "SSL_OBJECTIVES",
+    "PostTrainingObjective",
+    "check_objective",
+    "check_views",
+    "encoder_macs",
+    "gather_tokens",
+    "last_blocks",
+    "patch_distance",
+]
+
 # Parameters of the backends' models that the encoder contract never runs (ViT's pooler, DINOv2's mask token for
 # iBOT): they would sit in the optimizer without gradients, so they are frozen.
 _UNUSED = ("pooler.", "embeddings.mask_token")
 # Top-level backbone modules that run before the blocks; with trainable="last:<n>" they stay frozen.
 _BEFORE_BLOCKS = ("embeddings", "pre_layrnorm")
-_TRAINABLE = re.compile(r"last:(\d+)")
 
 
-def check_objective(objective: str) -> str:
-    if objective not in OBJECTIVES:
-        raise ValueError(
-            f"objective={objective!r} is unknown; use one of {', '.join(map(repr, OBJECTIVES))} ('spark' is the "
-            "paper's method, 'mae' and 'siammae' its Table 6 post-training baselines, 'dino', 'mocov3' and 'simclr' "
-            "with them its Table 4 pretraining methods)"
-        )
-    return objective
+def gather_tokens(tokens: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """The tokens ``index`` picks per sample: tokens (B, N, D), index int64 (B, K) -> (B, K, D)."""
+    return torch.gather(tokens, 1, index.unsqueeze(-1).expand(-1, -1, tokens.shape[-1]))
+
+
+def patch_distance(pred: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
+    """Per-patch distance between two token sets, computed in float32.
+
+    Args:
+        pred: float (B, K, D).
+        target: float (B, K, D).
+        kind: ``"mse"`` (mean over D of the squared error), ``"cosine"`` (1 - cosine similarity over D) or
+            ``"smooth_l1"`` (mean over D of the Huber loss with beta 1.0).
+
+    Returns:
+        float32 (B, K).
+    """
+    if pred.shape != target.shape:
+        raise ValueError(f"pred {tuple(pred.shape)} and target {tuple(target.shape)} must have the same shape")
+    pred, target = pred.float(), target.float()
+    if kind == "mse":
+        return (pred - target).pow(2).mean(dim=-1)
+    if kind == "cosine":
+        return 1.0 - F.cosine_similarity(pred, target, dim=-1, eps=1e-8)
+    if kind == "smooth_l1":
+        return F.smooth_l1_loss(pred, target, reduction="none", beta=1.0).mean(dim=-1)
+    raise ValueError(f"distance kind={kind!r} is unknown; use one of {', '.join(map(repr, DISTANCES))}")
+
+
+def encoder_macs(encoder: SparkEncoder, kept: int) -> int:
+    """Multiply-accumulates of one encoder pass that embeds all N patches and runs the blocks on ``kept`` of them."""
+    config = encoder.backbone.config
+    width, depth = encoder.embed_dim, len(encoder.blocks)
+    if getattr(config, "intermediate_size", None):
+        mlp = 2 * width * int(config.intermediate_size)
+    elif getattr(config, "use_swiglu_ffn", False):
+        hidden = (int(width * config.mlp_ratio * 2 / 3) + 7) // 8 * 8
+        mlp = 3 * width * hidden
+    else:
+        mlp = 2 * width * int(width * config.mlp_ratio)
+    tokens = kept + (1 if encoder.family.has_cls else 0)
+    macs = encoder.num_patches * 3 * encoder.patch_size**2 * width
+    macs += depth * (tokens * (4 * width * width + mlp) + 2 * tokens * tokens * width)
+    backbone = encoder.backbone
+    if encoder.family.name == "siglip" and getattr(config, "vision_use_head", True) and hasattr(backbone, "head"):
+        # One probe query attending over the tokens: k and v projections over T, q and output for one token, MLP once.
+        macs += 2 * tokens * width * width + 2 * width * width + 2 * tokens * width + mlp
+    return macs
 
 
 class PostTrainingObjective(nn.Module):
@@ -188,47 +241,3 @@ class PostTrainingObjective(nn.Module):
         """FLOPs of one sample's training step: the backward pass costs about twice the forward of every part that
         needs gradients (all of them here; SPARK's frozen copy runs forward only)."""
         return 3 * self.flops_per_sample()
-
-
-def check_views(objective: str, ssl: SSLConfig | None) -> None:
-    """``ValueError`` when ``ssl.views`` does not fit ``objective``: SPARK and SiamMAE predict x_(t+k) from x_t, so
-    they need frame pairs (MAE reads x_t alone whatever the views; the self-supervised objectives take either)."""
-    if ssl is not None and objective in ("spark", "siammae") and ssl.views != "pair":
-        raise ValueError(
-            f"SSLConfig.views={ssl.views!r} does not fit objective={objective!r}, which predicts x_(t+k) from x_t and "
-            "so needs frame pairs: use views='pair', or a single-frame objective ('mae', or 'dino', 'mocov3', "
-            "'simclr' with views='frame')"
-        )
-
-
-def last_blocks(trainable: str) -> int | None:
-    """``None`` for ``"all"``, else the n of ``"last:<n>"``; ``ValueError`` for anything else."""
-    if trainable == "all":
-        return None
-    match = _TRAINABLE.fullmatch(trainable) if isinstance(trainable, str) else None
-    if match is None or int(match.group(1)) < 1:
-        raise ValueError(
-            f"trainable={trainable!r} is not understood; use 'all' or 'last:<n>' with n >= 1 blocks (e.g. 'last:2')"
-        )
-    return int(match.group(1))
-
-
-def build_model(
-    encoder: SparkEncoder, objective: str, cfg: SparkLossConfig, ssl: SSLConfig | None = None
-) -> PostTrainingObjective:
-    """The model of ``objective`` (one of ``OBJECTIVES``) around ``encoder``; ``ssl`` configures the
-    self-supervised objectives (``check_views`` says which views fit which objective)."""
-    check_objective(objective)
-    check_views(objective, ssl)
-    if objective in SSL_OBJECTIVES:
-        from .ssl import DINOModel, MoCoV3Model, SimCLRModel
-
-        model_cls = {"dino": DINOModel, "mocov3": MoCoV3Model, "simclr": SimCLRModel}[objective]
-        return model_cls(encoder, cfg, ssl)
-    if objective == "spark":
-        from .model import SparkModel
-
-        return SparkModel(encoder, cfg)
-    from .baselines import MAEModel, SiamMAEModel
-
-    return (MAEModel if objective == "mae" else SiamMAEModel)(encoder, cfg)

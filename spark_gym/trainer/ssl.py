@@ -13,6 +13,7 @@
 Views: ``SSLConfig.views="pair"`` (default) takes view 1 from x_t and view 2 from x_{t+k} of the same clip (the
 paper's "pretrained on dynamic scenes, consecutive frames"); ``"frame"`` takes both from x_t. Each view is augmented
 by :func:`~spark_gym.trainer.views.augment` with uniforms the trainer draws per (seed, step), as it draws masks.
+The objectives' hyper-parameters are :class:`SSLConfig`, a plain config kept in :mod:`spark_gym.trainer.config`.
 
 ``lightly`` has these losses, but ``lightly.loss`` imports torchvision, which does not import beside the pinned torch
 2.13 here; they are written from the papers' formulas and tested against hand computations.
@@ -31,11 +32,14 @@ from torch import nn
 
 from spark_gym.encoders import SparkEncoder
 
-from .objective import PostTrainingObjective
+from .config import VIEWS, SSLConfig
+from .objective import PostTrainingObjective, encoder_macs
 from .ssl_losses import cosine_momentum, dino_loss, ema_update, moco_loss, nt_xent
 from .views import DRAWS, augment
 
+# SSLConfig and VIEWS (config.py) are re-exported: they were defined here, and callers still import them from here.
 __all__ = [
+    "VIEWS",
     "DINOHead",
     "DINOModel",
     "MoCoV3Model",
@@ -48,64 +52,6 @@ __all__ = [
     "moco_loss",
     "nt_xent",
 ]
-
-VIEWS = ("pair", "frame")
-
-
-@dataclass
-class SSLConfig:
-    """Hyper-parameters of the self-supervised objectives (``None``: the method's paper default).
-
-    Attributes:
-        views: ``"pair"`` (views from x_t and x_{t+k}) or ``"frame"`` (both from x_t).
-        temperature: SimCLR's (0.1) or MoCo v3's (0.2) softmax temperature.
-        momentum: base momentum of the EMA copy, raised to 1 by a cosine over the run (MoCo v3 0.99, DINO 0.996).
-        hidden_dim: hidden width of the projection / prediction MLPs and of DINO's head.
-        proj_dim: output of the projector (SimCLR 128, MoCo v3 256) and DINO's bottleneck (256).
-        dino_out_dim: K, DINO's prototypes (the paper: 65536; smaller for small models).
-        teacher_temp, student_temp: DINO's sharpening temperatures.
-        center_momentum: DINO's centre EMA momentum.
-        local_crops: DINO's extra local views (multi-crop); they are resized to the encoder's input size, since the
-            encoder contract runs at one resolution, so each costs as much as a global view.
-        global_scale: crop area range of the two global views.
-        local_scale: crop area range of the local views.
-    """
-
-    views: str = "pair"
-    temperature: float | None = None
-    momentum: float | None = None
-    hidden_dim: int = 1024
-    proj_dim: int | None = None
-    dino_out_dim: int = 4096
-    teacher_temp: float = 0.04
-    student_temp: float = 0.1
-    center_momentum: float = 0.9
-    local_crops: int = 0
-    global_scale: tuple[float, float] = (0.25, 1.0)
-    local_scale: tuple[float, float] = (0.05, 0.25)
-
-    def __post_init__(self) -> None:
-        if self.views not in VIEWS:
-            raise ValueError(f"SSLConfig.views={self.views!r} is unknown; use 'pair' (x_t and x_(t+k)) or 'frame'")
-        for name in ("temperature", "teacher_temp", "student_temp"):
-            value = getattr(self, name)
-            if value is not None and not value > 0:
-                raise ValueError(f"SSLConfig.{name}={value!r} must be > 0")
-        for name in ("momentum", "center_momentum"):
-            value = getattr(self, name)
-            if value is not None and not 0 <= value <= 1:
-                raise ValueError(f"SSLConfig.{name}={value!r} must lie in [0, 1]")
-        for name in ("hidden_dim", "dino_out_dim"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"SSLConfig.{name}={getattr(self, name)!r} must be >= 1")
-        if self.proj_dim is not None and self.proj_dim < 1:
-            raise ValueError(f"SSLConfig.proj_dim={self.proj_dim!r} must be >= 1")
-        if isinstance(self.local_crops, bool) or not isinstance(self.local_crops, int) or self.local_crops < 0:
-            raise ValueError(f"SSLConfig.local_crops={self.local_crops!r} must be an int >= 0")
-        for name in ("global_scale", "local_scale"):
-            low, high = (float(v) for v in getattr(self, name))
-            if not 0 < low <= high <= 1:
-                raise ValueError(f"SSLConfig.{name}={getattr(self, name)!r} must satisfy 0 < low <= high <= 1")
 
 
 @dataclass
@@ -226,9 +172,7 @@ class _SelfSupervised(PostTrainingObjective):
 
     def flops_per_sample(self) -> int:
         """Forward FLOPs per sample: the encoder on every view (N patches each), heads left out."""
-        from .model import _encoder_macs
-
-        return 2 * self.num_views * _encoder_macs(self.encoder, self.encoder.num_patches)
+        return 2 * self.num_views * encoder_macs(self.encoder, self.encoder.num_patches)
 
     def _check_pair(self, x_t: torch.Tensor, x_tk: torch.Tensor | None) -> torch.Tensor:
         if x_tk is None:
@@ -331,15 +275,11 @@ class MoCoV3Model(_SelfSupervised):
 
     def flops_per_sample(self) -> int:
         """Forward FLOPs per sample: the encoder and its momentum copy on both views, heads left out."""
-        from .model import _encoder_macs
-
-        return 2 * 2 * self.num_views * _encoder_macs(self.encoder, self.encoder.num_patches)
+        return 2 * 2 * self.num_views * encoder_macs(self.encoder, self.encoder.num_patches)
 
     def train_flops_per_sample(self) -> int:
         """The encoder forward and backward (3x) on both views, the momentum copy forward only."""
-        from .model import _encoder_macs
-
-        return 2 * 4 * self.num_views * _encoder_macs(self.encoder, self.encoder.num_patches)
+        return 2 * 4 * self.num_views * encoder_macs(self.encoder, self.encoder.num_patches)
 
 
 class DINOModel(_SelfSupervised):
@@ -422,12 +362,8 @@ class DINOModel(_SelfSupervised):
         ema_update(self.teacher_head, self.head, self.current_momentum)
 
     def flops_per_sample(self) -> int:
-        from .model import _encoder_macs
-
-        return 2 * (self.num_views + 2) * _encoder_macs(self.encoder, self.encoder.num_patches)
+        return 2 * (self.num_views + 2) * encoder_macs(self.encoder, self.encoder.num_patches)
 
     def train_flops_per_sample(self) -> int:
-        from .model import _encoder_macs
-
-        macs = _encoder_macs(self.encoder, self.encoder.num_patches)
+        macs = encoder_macs(self.encoder, self.encoder.num_patches)
         return 2 * (3 * self.num_views + 2) * macs

@@ -27,9 +27,10 @@ from torch import nn
 from spark_gym.errors import require
 
 from . import checkpoint as ckpt
-from .config import SparkConfig
+from .config import SSL_OBJECTIVES, SparkConfig
 from .data import PairDataset
-from .objective import SSL_OBJECTIVES, PostTrainingObjective, build_model
+from .factory import build_model
+from .objective import PostTrainingObjective
 from .sources import build_source
 
 
