@@ -31,7 +31,7 @@ from results_io import write_results
 from rich.console import Console
 from rich.table import Table
 
-import spark_gym  # noqa: F401  (registers the ids; sets MUJOCO_GL before mujoco is imported)
+import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.demos.collect import _init_worker, _run_attempt, collect_demos
 from spark_gym.demos.experts import make_expert
 from spark_gym.demos.parallel import check_workers, ordered_map

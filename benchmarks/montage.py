@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import tyro
 
-import spark_gym  # noqa: F401  (registers the ids)
+import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.envs import ENV_IDS
 
 PAPER_TASKS = [

@@ -23,7 +23,7 @@ from results_io import ONE_TASK_PER_SUITE, write_results
 from rich.console import Console
 from rich.table import Table
 
-import spark_gym  # noqa: F401  (registers the ids)
+import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.encoders import load_encoder
 from spark_gym.envs.rendering import Camera
 

@@ -47,9 +47,12 @@ def test_wrappers_and_registry_import_without_torch(statement):
 
 
 def test_mujoco_gl_defaults_to_egl_but_respects_the_user():
-    code = "import os, spark_gym; print(os.environ['MUJOCO_GL'])"
+    # The envs set the default (before any simulator loads); the package face alone leaves it alone.
+    code = "import os, spark_gym.envs; print(os.environ['MUJOCO_GL'])"
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
     assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True).stdout.strip() == "egl"
+    face = "import os, spark_gym; print(os.environ.get('MUJOCO_GL'))"
+    assert subprocess.run([sys.executable, "-c", face], env=env, capture_output=True, text=True).stdout.strip() == "None"
     env["MUJOCO_GL"] = "osmesa"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True).stdout.strip()
     assert out == "osmesa"

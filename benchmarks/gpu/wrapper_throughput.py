@@ -54,7 +54,7 @@ def main(args: Args) -> list[dict]:
     import gymnasium as gym
     import torch
 
-    import spark_gym  # noqa: F401
+    import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
     from spark_gym.encoders import load_encoder
     from spark_gym.wrappers import FeaturePipeline, SparkVectorObservationWrapper
 

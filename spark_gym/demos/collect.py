@@ -145,7 +145,7 @@ _WORKER: dict[str, Any] = {}
 def _init_worker(env_id: str, env_kwargs: dict[str, Any], noise: float, pixels: bool) -> None:
     import gymnasium as gym
 
-    import spark_gym  # noqa: F401  (registers the ids; sets MUJOCO_GL before mujoco loads)
+    import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 
     from .experts import make_expert
 

@@ -96,7 +96,7 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(cfg_dict: dict[str, Any]) -> None:
-    import spark_gym  # noqa: F401  (registers the ids; sets MUJOCO_GL before mujoco loads)
+    import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 
     _WORKER.update(cfg=CorpusConfig(**cfg_dict), envs={})
     on_release(_close_worker)

@@ -83,7 +83,7 @@ def export_minari(
     minari = require("minari", EXTRA)
     import gymnasium as gym
 
-    import spark_gym  # noqa: F401  (registers the ids)
+    import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 
     with DemoFile(demos) as file:
         meta, stored, has_states = file.meta, file.views, file.has_sim_states

@@ -21,7 +21,7 @@ def make_render_env(env_id: str, env_kwargs: dict[str, Any]) -> Any:
     """The unwrapped env a demo file was collected in, with its own rendering switched off."""
     import gymnasium as gym
 
-    import spark_gym  # noqa: F401  (registers the ids; sets MUJOCO_GL before mujoco loads)
+    import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 
     env = gym.make(env_id, **env_kwargs).unwrapped
     env.render_pixels = False

@@ -251,7 +251,7 @@ class SparkEncoder(nn.Module):
 
     # -- persistence ---------------------------------------------------------------------------
     def metadata(self) -> dict[str, Any]:
-        from spark_gym import __version__
+        from spark_gym.version import __version__
 
         return {
             "format": META_FORMAT,

@@ -1,10 +1,18 @@
 """Registered pixel tasks: ``gym.make("SparkGym/<Suite>-<task>-v0")``.
 
-Importing ``spark_gym`` registers every id (string entry points; no simulator is imported until an
-env is made). See ``spark_gym.envs.registration`` for the list.
+Importing this module registers every id (string entry points; no simulator is imported until an env is made);
+``import spark_gym`` arranges that import for when gymnasium loads. See ``spark_gym.envs.registration`` for the
+list. It also sets ``MUJOCO_GL``'s default to EGL before any simulator loads (an explicit choice is kept).
 """
 
 from __future__ import annotations
+
+import os
+
+# MuJoCo picks its GL backend when it is first imported; headless machines need EGL (or OSMesa).
+os.environ.setdefault("MUJOCO_GL", "egl")
+if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
+    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
 from .registration import ENV_IDS, register_envs
 

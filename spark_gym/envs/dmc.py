@@ -58,7 +58,7 @@ SCORE_SCALE = 1000.0
 _MT19937_SEED_LIMIT = 2**32
 
 
-def _dm_seed(seed: int) -> int | list[int]:
+def dm_seed(seed: int) -> int | list[int]:
     """A gymnasium seed as ``RandomState.seed`` takes it.
 
     Seeds below 2**32 pass through unchanged (what ``task_kwargs={"random": seed}`` does); larger
@@ -236,7 +236,7 @@ class DMCPixelEnv(PixelTaskEnv):
         # dm_control draws every initial state from task.random, a RandomState made once at load;
         # reseeding it in place restarts that stream, so a later reset(seed=s) equals a fresh load.
         if seed is not None:
-            self.dmc.task.random.seed(_dm_seed(int(seed)))
+            self.dmc.task.random.seed(dm_seed(int(seed)))
             self._seeded = True
         elif not self._seeded:
             self.dmc.task.random.seed(int(self.np_random.integers(_MT19937_SEED_LIMIT)))

@@ -20,7 +20,7 @@ VEC_ENVS = ("dummy", "subproc")
 
 def _make_env(env_id: str, **env_kwargs: Any) -> gym.Env:
     """Build one env; runs in the worker, which (spawned) must import spark_gym to see its ids."""
-    import spark_gym  # noqa: F401  (registers the SparkGym/* ids)
+    import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 
     return gym.make(env_id, **env_kwargs)
 
@@ -71,7 +71,7 @@ def make_sb3_env(
     """
     if not isinstance(env_id, str):
         raise TypeError(f"make_sb3_env: env_id must be a registered id string, got {type(env_id).__name__}")
-    import spark_gym  # noqa: F401  (registers the SparkGym/* ids)
+    import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 
     if env_id not in gym.registry:
         ids = list(gym.registry)

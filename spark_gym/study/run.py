@@ -89,7 +89,7 @@ class StudyConfig:
         """Raise ``ValueError`` naming the field and the fix."""
         import gymnasium as gym
 
-        import spark_gym  # noqa: F401  (registers the ids)
+        import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 
         if not self.tasks:
             raise ValueError(

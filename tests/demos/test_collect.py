@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import spark_gym  # noqa: F401  (registers the ids; sets MUJOCO_GL before mujoco is imported)
+import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.cli import main as cli
 from spark_gym.demos.collect import collect_demos, default_path
 from spark_gym.demos.storage import DemoFile, load_demos

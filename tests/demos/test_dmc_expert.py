@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import spark_gym  # noqa: F401  (sets MUJOCO_GL before dm_control or mujoco is imported)
+import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.demos.experts import make_expert
 from spark_gym.demos.experts.dmc import WEIGHTS_DIR, DMCExpert, DMCStateEnv, NumpyActor, weights_name
 from spark_gym.envs.dmc import PAPER_TASKS, DMCPixelEnv

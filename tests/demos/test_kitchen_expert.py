@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import spark_gym  # noqa: F401  (registers the envs)
+import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.demos.experts import make_expert
 from spark_gym.demos.experts.kitchen import DEMO_NOISE, KitchenExpert
 from spark_gym.envs.kitchen import HORIZONS

@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import spark_gym  # noqa: F401  (registers the ids; sets MUJOCO_GL before mujoco is imported)
+import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.demos.collect import expert_episode
 from spark_gym.demos.experts import make_expert
 from spark_gym.demos.experts.metaworld import MetaworldExpert, policy_for, policy_tasks

@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import spark_gym  # noqa: F401  (registers the ids; sets MUJOCO_GL before mujoco is imported)
+import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.demos.collect import record_episode, replay_episode
 from spark_gym.demos.render import render_demos, render_episode
 from spark_gym.demos.storage import DemoMeta, load_demos, write_demos

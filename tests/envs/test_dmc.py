@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import spark_gym  # noqa: F401  (sets MUJOCO_GL before dm_control or mujoco is imported)
+import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.envs import dmc
 from spark_gym.envs.dmc import HORIZON, PAPER_TASKS, TASKS, DMCPixelEnv
 

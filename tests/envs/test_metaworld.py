@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import spark_gym  # noqa: F401
+import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.envs.metaworld import CAMERAS, FLIPPED_CAMERAS, PAPER_TASKS, TASKS, MetaworldPixelEnv
 
 pytestmark = pytest.mark.sim

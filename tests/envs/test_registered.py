@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import spark_gym  # noqa: F401  (registers the ids)
+import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.envs import ENV_IDS
 
 pytestmark = pytest.mark.sim

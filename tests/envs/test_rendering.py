@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-import spark_gym  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
+import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.envs.rendering import Camera
 
 pytestmark = pytest.mark.sim

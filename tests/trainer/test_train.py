@@ -102,7 +102,7 @@ def test_training_lowers_the_loss_and_the_result_loads(tmp_path, clips):
 def test_result_works_in_the_observation_wrapper(tmp_path, clips):
     import gymnasium as gym
 
-    import spark_gym  # noqa: F401
+    import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
     from spark_gym.wrappers import SparkObservationWrapper
 
     result = train(config(tmp_path, clips, steps=2, save_every=2))

@@ -23,7 +23,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ...envs.base import PixelTaskEnv
-from ...envs.dmc import _dm_seed
+from ...envs.dmc import dm_seed
 from ...errors import require
 from .base import Expert
 
@@ -156,7 +156,7 @@ class DMCStateEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         if seed is not None:
-            self.dmc.task.random.seed(_dm_seed(int(seed)))
+            self.dmc.task.random.seed(dm_seed(int(seed)))
         elif not self._seeded:
             self.dmc.task.random.seed(int(self.np_random.integers(2**32)))
         self._seeded = True
