@@ -6,11 +6,26 @@ Example:
     >>> protocol = preset("cortexbench-metaworld").replace(seeds=(100,), epochs=20, eval_every=10)
     >>> result = run_bc("demos/Metaworld-drawer-open-v0.hdf5", protocol, encoder="vit-tiny-random")
     >>> result.best_mean, result.final_mean     # success at the last step, mean over seeds
+    >>> agent = BCAgent.load(result.agents[0])   # the first seed's final policy, ready to act
+    >>> evaluate_agent(agent, episodes=10).success_last
 """
 
 from __future__ import annotations
 
+from .agent import AgentConfig, BCAgent
+from .evaluate import EvalResult, evaluate_agent
 from .protocols import PRESET_NAMES, BCProtocol, default_preset, preset
 from .run import BCResult, run_bc
 
-__all__ = ["PRESET_NAMES", "BCProtocol", "BCResult", "default_preset", "preset", "run_bc"]
+__all__ = [
+    "PRESET_NAMES",
+    "AgentConfig",
+    "BCAgent",
+    "BCProtocol",
+    "BCResult",
+    "EvalResult",
+    "default_preset",
+    "evaluate_agent",
+    "preset",
+    "run_bc",
+]

@@ -27,12 +27,19 @@ LOG = logging.getLogger(__name__)
 DEFAULT_CACHE = Path(os.environ.get("SPARK_GYM_CACHE", Path.home() / ".cache" / "spark-gym")) / "features"
 
 
-def encoder_fingerprint(encoder: Any) -> str:
-    """sha256 over the encoder's family, preprocessing and every weight's bytes: equal only for identical encoders."""
+def encoder_fingerprint(encoder: Any, *, provenance: bool = True) -> str:
+    """sha256 over the encoder's metadata and every weight's bytes: equal only for identical encoders.
+
+    ``provenance=False`` hashes only what decides the features (family, preprocessing, weights), not where the
+    encoder was loaded from or its history: a saved copy reloaded elsewhere then has the same fingerprint.
+    """
     import torch
 
+    meta = encoder.metadata()
+    if not provenance:
+        meta = {key: meta[key] for key in ("family", "model_type", "embed_dim", "patch_size", "preprocess")}
     digest = hashlib.sha256()
-    digest.update(json.dumps(encoder.metadata(), sort_keys=True, default=str).encode())
+    digest.update(json.dumps(meta, sort_keys=True, default=str).encode())
     for name, tensor in encoder.state_dict().items():
         digest.update(name.encode())
         digest.update(tensor.detach().to("cpu", torch.float32).contiguous().numpy().tobytes())

@@ -1,19 +1,21 @@
 """Online evaluation of a BC policy: seeded rollouts in a vector env, one batched encoder forward per step.
 
-Pixel policies see the observations of :class:`~spark_gym.wrappers.SparkVectorObservationWrapper` (the same
-history and proprio the training inputs were built with); oracle policies see ``info["state"]``, the simulator's
-low-dimensional state, with rendering switched off.
+The loop calls a :class:`~spark_gym.bc.agent.BCAgent` only. Feature agents see the observations of
+:class:`~spark_gym.wrappers.SparkVectorObservationWrapper` (the same pipeline the training inputs were built with);
+oracle-state agents see ``info["state"]``, the simulator's low-dimensional state, with rendering switched off.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import torch
 
+from .agent import BCAgent
 from .protocols import BCProtocol
 
 EVAL_SEED_BASE = 10_000
@@ -45,16 +47,34 @@ class EvalResult:
         return value
 
 
-def make_eval_envs(env_id: str, env_kwargs: dict[str, Any], num_envs: int, *, oracle: bool) -> Any:
-    import gymnasium as gym
+def evaluate_agent(agent: BCAgent, *, episodes: int, num_envs: int = 5, horizon: int | None = None) -> EvalResult:
+    """Roll ``agent`` out for ``episodes`` seeded episodes (seeds ``EVAL_SEED_BASE + i``), ``num_envs`` at a time.
 
-    import spark_gym  # noqa: F401  (registers the ids)
+    The loop only calls the agent: ``reset()`` at each batch's start, then ``select_action(obs, info)`` per step,
+    in the envs ``agent.make_envs`` builds (one batched encoder forward per step).
 
-    envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync", **env_kwargs)
-    if oracle:
-        for env in envs.envs:
-            env.unwrapped.render_pixels = False  # the oracle never looks at pixels: skip the renderer
-    return envs
+    Args:
+        agent: the policy and its settings.
+        episodes: rollouts to run.
+        num_envs: envs stepped together.
+        horizon: steps per episode (default: the env's ``max_episode_steps``).
+    """
+    num_envs = max(1, min(num_envs, episodes))
+    envs = agent.make_envs(num_envs)
+    horizon = horizon or envs.unwrapped.envs[0].spec.max_episode_steps
+    records: list[dict[str, Any]] = []
+    try:
+        for start in range(0, episodes, num_envs):
+            seeds = [EVAL_SEED_BASE + start + j for j in range(num_envs)]
+            obs, info = envs.reset(seed=seeds)
+            agent.reset()
+            count = min(num_envs, episodes - start)
+            records += _rollout(agent, envs, obs, info, horizon)[:count]
+            for j, record in enumerate(records[-count:]):
+                record["seed"] = seeds[j]
+    finally:
+        envs.close()
+    return _summarise(records)
 
 
 def evaluate(
@@ -69,43 +89,23 @@ def evaluate(
     action_dim: int,
     dtype: str = "float32",
 ) -> EvalResult:
-    """Roll ``policy`` out for ``episodes`` (default ``protocol.eval_episodes``) seeded episodes.
+    """Deprecated: build a :class:`BCAgent` and call :func:`evaluate_agent` (this does exactly that)."""
+    import gymnasium as gym
 
-    Args:
-        policy: maps (B, F) inputs to (B, chunk * A) actions; put in eval mode here.
-        env_id, env_kwargs: the registered env and its ``gym.make`` keyword arguments.
-        protocol: history, proprio, chunking, horizon and criterion.
-        encoder: a loaded ``SparkEncoder`` for pixel policies; ``None`` for an oracle-state policy.
-        num_envs: envs stepped together (one batched encoder forward per step).
-        action_dim: A.
-        dtype: encoder compute dtype.
-    """
-    from spark_gym.wrappers import SparkVectorObservationWrapper
+    import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids)
 
+    warnings.warn("evaluate(policy, ...) is deprecated; use evaluate_agent(BCAgent...)", DeprecationWarning, 2)
+    assert policy.action_dim == action_dim * protocol.chunk
+    probe = gym.make(env_id, **env_kwargs)
+    space = probe.action_space
+    probe.close()
+    agent = BCAgent.create(policy, env_id=env_id, env_kwargs=env_kwargs, encoder=encoder, chunk=protocol.chunk,
+                           pipeline={**protocol.pipeline_options(), "dtype": dtype}, action_space=space)  # fmt: skip
     episodes = protocol.eval_episodes if episodes is None else episodes
-    oracle = encoder is None
-    num_envs = max(1, min(num_envs, episodes))
-    envs = make_eval_envs(env_id, env_kwargs, num_envs, oracle=oracle)
-    horizon = protocol.horizon or envs.envs[0].spec.max_episode_steps
-    if not oracle:
-        envs = SparkVectorObservationWrapper(envs, encoder=encoder, **{**protocol.pipeline_options(), "dtype": dtype})
-    space = envs.single_action_space
-    policy.eval()
-    records: list[dict[str, Any]] = []
-    try:
-        for start in range(0, episodes, num_envs):
-            seeds = [EVAL_SEED_BASE + start + j for j in range(num_envs)]
-            obs, info = envs.reset(seed=seeds)
-            count = min(num_envs, episodes - start)
-            records += _rollout(policy, envs, obs, info, horizon, protocol.chunk, action_dim, space, oracle)[:count]
-            for j, record in enumerate(records[-count:]):
-                record["seed"] = seeds[j]
-    finally:
-        envs.close()
-    return _summarise(records)
+    return evaluate_agent(agent, episodes=episodes, num_envs=num_envs, horizon=protocol.horizon)
 
 
-def _rollout(policy, envs, obs, info, horizon, chunk, action_dim, space, oracle) -> list[dict[str, Any]]:
+def _rollout(agent: BCAgent, envs: Any, obs: Any, info: dict[str, Any], horizon: int) -> list[dict[str, Any]]:
     num = envs.num_envs
     has_success = "success" in info
     any_success = np.zeros(num, bool)
@@ -113,15 +113,8 @@ def _rollout(policy, envs, obs, info, horizon, chunk, action_dim, space, oracle)
     returns = np.zeros(num)
     score = np.full(num, np.nan)
     alive = np.ones(num, bool)
-    queue: np.ndarray | None = None
-    for t in range(horizon):
-        if queue is None or t % chunk == 0:
-            inputs = info["state"] if oracle else obs
-            with torch.no_grad():
-                out = policy(torch.as_tensor(np.asarray(inputs), dtype=torch.float32))
-            queue = out.numpy().reshape(num, chunk, action_dim)
-        action = np.clip(queue[:, t % chunk], space.low, space.high).astype(np.float32)
-        obs, reward, terminated, truncated, info = envs.step(action)
+    for _ in range(horizon):
+        obs, reward, terminated, truncated, info = envs.step(agent.select_action(obs, info))
         returns += np.where(alive, reward, 0.0)
         if has_success:
             success = np.asarray(info["success"], bool)

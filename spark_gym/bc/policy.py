@@ -47,6 +47,8 @@ class BCPolicy(nn.Module):
         layers.append(head)
         self.net = nn.Sequential(*layers)
         self.input_dim, self.action_dim = input_dim, action_dim
+        # What rebuilds this architecture (BCAgent saves it; last_layer_scale only shapes the initial weights).
+        self.settings = {"hidden": list(hidden), "activation": activation, "batchnorm": batchnorm}
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """float32 (B, F) -> float32 (B, A x chunk)."""

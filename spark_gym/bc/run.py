@@ -14,8 +14,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from .agent import BCAgent
 from .dataset import cached_features, training_arrays
-from .evaluate import EvalResult, evaluate
+from .evaluate import EvalResult, evaluate_agent
 from .policy import BCPolicy
 from .protocols import BCProtocol
 
@@ -43,6 +44,7 @@ class BCResult:
         best_mean, best_std, final_mean, final_std: over seeds (population std).
         train_samples: (observation, action) pairs trained on.
         features: how the demo features were obtained (cache path, whether read from the cache).
+        agents: per seed, the directory of its final agent (``BCAgent.load``).
         seconds: wall time, total.
     """
 
@@ -57,6 +59,7 @@ class BCResult:
     final_std: float
     train_samples: int
     features: dict[str, Any] = field(default_factory=dict)
+    agents: list[str] = field(default_factory=list)
     seconds: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
@@ -138,8 +141,9 @@ def _eval_points(protocol: BCProtocol) -> tuple[int, list[int]]:
 
 def train_seed(
     x: np.ndarray, y: np.ndarray, protocol: BCProtocol, seed: int, evaluate_at: Any, progress: Any = None
-) -> SeedResult:
-    """Train one policy; call ``evaluate_at(policy) -> (EvalResult)`` at the protocol's evaluation points."""
+) -> tuple[SeedResult, BCPolicy]:
+    """Train one policy; call ``evaluate_at(policy) -> EvalResult`` at the protocol's evaluation points. Returns the
+    curve and the final policy."""
     torch.manual_seed(seed)
     generator = torch.Generator().manual_seed(seed)
     inputs, targets = torch.from_numpy(x), torch.from_numpy(y)
@@ -181,7 +185,7 @@ def train_seed(
         if progress is not None:
             progress(1)
     values = [c[metric] for c in curve]
-    return SeedResult(seed=seed, curve=curve, best=float(max(values)), final=float(values[-1]))
+    return SeedResult(seed=seed, curve=curve, best=float(max(values)), final=float(values[-1])), policy
 
 
 def run_bc(
@@ -226,16 +230,26 @@ def run_bc(
             loaded = loaded.with_centre_crop(protocol.centre_crop)
     x, y, env_kwargs, feature_info = load_training_data(demos, protocol, encoder=loaded, env_id=env_id,
                                                         cache_dir=cache_dir)  # fmt: skip
-    action_dim = y.shape[1] // protocol.chunk
+    template = BCAgent.create(
+        BCPolicy(x.shape[1], y.shape[1], protocol.hidden, protocol.activation, protocol.batchnorm), env_id=env_id,
+        env_kwargs=env_kwargs, encoder=loaded, pipeline=protocol.pipeline_options(), chunk=protocol.chunk,
+        action_space=_action_space(env_id, env_kwargs), protocol=asdict(protocol),
+        centre_crop=None if loaded is None else protocol.centre_crop,
+    )  # fmt: skip
 
-    def evaluate_at(policy: torch.nn.Module) -> EvalResult:
-        return evaluate(policy, env_id=env_id, env_kwargs=env_kwargs, protocol=protocol, encoder=loaded,
-                        num_envs=num_envs, action_dim=action_dim)  # fmt: skip
+    def evaluate_at(policy: BCPolicy) -> EvalResult:
+        agent = BCAgent(policy, template.config, loaded)
+        return evaluate_agent(agent, episodes=protocol.eval_episodes, num_envs=num_envs, horizon=protocol.horizon)
 
     total, _ = _eval_points(protocol)
     bar = _bar(progress, total * len(protocol.seeds), env_id)
+    out = Path(out_dir)
+    seeds, agents = [], []
     try:
-        seeds = [train_seed(x, y, protocol, seed, evaluate_at, bar.update if bar else None) for seed in protocol.seeds]
+        for seed in protocol.seeds:
+            result, policy = train_seed(x, y, protocol, seed, evaluate_at, bar.update if bar else None)
+            seeds.append(result)
+            agents.append(str(BCAgent(policy, template.config, loaded).save(out / "agents" / f"seed-{seed}")))
     finally:
         if bar is not None:
             bar.close()
@@ -252,14 +266,27 @@ def run_bc(
         final_std=float(np.std(final)),
         train_samples=len(x),
         features=feature_info,
+        agents=agents,
         seconds=time.perf_counter() - started,
     )
-    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(result.to_dict(), indent=1))
     plot_curves([result], out / "curves.png")
     print_table([result])
     return result
+
+
+def _action_space(env_id: str, env_kwargs: dict[str, Any]) -> Any:
+    """The task's action space (one env made and closed, its renderer off)."""
+    import gymnasium as gym
+
+    import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids)
+
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        return env.action_space
+    finally:
+        env.close()
 
 
 def _bar(enabled: bool, total: int, name: str) -> Any:

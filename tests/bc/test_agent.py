@@ -1,0 +1,119 @@
+"""``BCAgent``: its action-chunk queue, one-directory save / load (preset, encoder directory, copied encoder,
+oracle), a saved agent replaying its training run's final evaluation exactly, and its errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+from spark_gym.bc import BCAgent, evaluate_agent, preset, run_bc
+from spark_gym.bc.policy import BCPolicy
+from spark_gym.encoders import load_encoder
+
+ENV = "SparkGym/Metaworld-reach-v0"
+KWARGS = {"image_size": 32, "camera": "top_cap2"}
+BOX = spaces.Box(-1.0, 1.0, (4,), np.float32)
+pytestmark = pytest.mark.sim
+
+
+def agent(encoder="vit-micro-random", chunk=1, **overrides) -> BCAgent:
+    torch.manual_seed(0)
+    enc = load_encoder(encoder) if isinstance(encoder, str) else encoder
+    input_dim = 39 if enc is None else 3 * enc.embed_dim + 4
+    policy = BCPolicy(input_dim, 4 * chunk, (16,), last_layer_scale=1.0)
+    policy.train()
+    policy(torch.randn(32, input_dim))  # running statistics that differ from the initial ones
+    pipeline = preset("cortexbench-metaworld").pipeline_options()
+    return BCAgent.create(policy, env_id=ENV, env_kwargs=KWARGS, encoder=enc, pipeline=pipeline, chunk=chunk,
+                          action_space=BOX, **overrides)  # fmt: skip
+
+
+def test_the_queue_hands_out_a_chunk_in_order_and_calls_the_policy_once_per_chunk():
+    a = agent(chunk=3)
+    calls = []
+    a.policy.register_forward_hook(lambda module, args, out: calls.append(out.clone()))
+    obs = np.random.default_rng(0).normal(size=(2, a.policy.input_dim)).astype(np.float32)
+    actions = [a.select_action(obs) for _ in range(4)]
+    assert len(calls) == 2  # steps 0 and 3
+    chunk = calls[0].numpy().reshape(2, 3, 4)
+    for k in range(3):
+        np.testing.assert_array_equal(actions[k], np.clip(chunk[:, k], -1, 1))
+    a.reset()
+    a.select_action(obs)
+    assert len(calls) == 3  # reset empties the queue
+
+
+@pytest.mark.parametrize("kind", ["preset", "directory", "copied", "oracle"])
+def test_save_then_load_acts_exactly_like_the_agent_in_memory(tmp_path, kind):
+    encoder = {"preset": "vit-micro-random", "oracle": None}.get(kind)
+    if kind == "directory":
+        encoder = load_encoder(load_encoder("vit-micro-random").save_pretrained(tmp_path / "enc"))
+    if kind == "copied":
+        encoder = load_encoder("vit-micro-random")
+        with torch.no_grad():
+            next(encoder.parameters()).add_(0.5)  # changed in memory: its preset name no longer describes it
+    original = agent(encoder)
+    saved = original.save(tmp_path / "agent", copy_encoder=True if kind == "copied" else None)
+    stored = json.loads((saved / "agent.json").read_text())
+    assert (saved / "encoder").is_dir() == (kind == "copied")
+    assert stored["inputs"] == ("oracle-state" if kind == "oracle" else "features")
+    loaded = BCAgent.load(saved)
+    for a in (original, loaded):
+        envs = a.make_envs(2)
+        try:
+            obs, info = envs.reset(seed=[5, 6])
+            a.reset()
+            trace = []
+            for _ in range(6):
+                action = a.select_action(obs, info)
+                trace.append(action)
+                obs, _, _, _, info = envs.step(action)
+        finally:
+            envs.close()
+        a.trace = np.stack(trace)
+    np.testing.assert_array_equal(original.trace, loaded.trace)
+    assert np.abs(original.trace).max() > 0
+
+
+def test_a_run_saves_agents_that_replay_its_final_evaluation(tmp_path):
+    from spark_gym.demos.collect import collect_demos
+
+    demos = collect_demos(ENV, episodes=2, out=tmp_path / "demos", noise=0.1, image_size=32, workers=1, pixels=True)
+    protocol = preset("cortexbench-metaworld").replace(demos=2, image_size=32, centre_crop=None, epochs=1,
+                                                       eval_every=1, eval_episodes=2, seeds=(1,), horizon=12,
+                                                       hidden=(32, 32), batch_size=64)  # fmt: skip
+    result = run_bc(demos, protocol, encoder="vit-micro-random", out_dir=tmp_path / "bc", cache_dir=tmp_path,
+                    num_envs=2, progress=False)  # fmt: skip
+    assert result.agents == [str((tmp_path / "bc" / "agents" / "seed-1").absolute())]
+    replay = evaluate_agent(BCAgent.load(result.agents[0]), episodes=2, num_envs=2, horizon=12)
+    final = result.seeds[0].curve[-1]
+    assert replay.success_last == final["success_last"] and replay.success_any == final["success_any"]
+    loaded = BCAgent.load(result.agents[0])
+    assert loaded.config.env_kwargs == {**KWARGS, **{k: v for k, v in loaded.config.env_kwargs.items()
+                                                     if k not in KWARGS}}  # fmt: skip
+    assert loaded.config.protocol["epochs"] == 1 and loaded.config.pipeline["frame_stack"] == 3
+
+
+def test_bad_input(tmp_path):
+    with pytest.raises(FileNotFoundError, match="is not a BC agent directory"):
+        BCAgent.load(tmp_path)
+    saved = agent(load_encoder(load_encoder("vit-micro-random").save_pretrained(tmp_path / "enc"))).save(
+        tmp_path / "agent"
+    )
+    other = load_encoder("vit-micro-random")
+    with torch.no_grad():
+        next(other.parameters()).mul_(2.0)
+    other.save_pretrained(tmp_path / "enc")  # the referenced encoder replaced by another model
+    with pytest.raises(ValueError, match="is not the one it was trained with"):
+        BCAgent.load(saved)
+    oracle = agent(None)
+    with pytest.raises(ValueError, match=r"reads info\['state'\]"):
+        oracle.select_action(np.zeros((1, 39), np.float32))
+    with pytest.raises(ValueError, match="needs its encoder"):
+        BCAgent(oracle.policy, agent().config)
+    assert Path(saved).is_dir()
