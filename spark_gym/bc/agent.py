@@ -16,7 +16,6 @@ import dataclasses
 import json
 import os
 import shutil
-import tempfile
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -165,10 +164,13 @@ class BCAgent:
         from safetensors.torch import save_file
 
         from spark_gym.encoders import list_encoders
+        from spark_gym.files import remove_stale_staging, replace_directory, staging_path
 
         target = Path(directory).absolute()
         target.parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+        remove_stale_staging(target)
+        staging = staging_path(target)
+        staging.mkdir()
         try:
             config = self.config
             if self.encoder is not None:
@@ -182,9 +184,7 @@ class BCAgent:
             state = {k: v.detach().cpu().contiguous() for k, v in self.policy.state_dict().items()}
             save_file(state, staging / POLICY_FILE)
             (staging / CONFIG_FILE).write_text(json.dumps(dataclasses.asdict(config), indent=1))
-            if target.exists():
-                shutil.rmtree(target)
-            os.replace(staging, target)
+            replace_directory(staging, target)
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise

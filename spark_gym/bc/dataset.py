@@ -13,7 +13,6 @@ import hashlib
 import json
 import logging
 import os
-import socket
 import warnings
 import zipfile
 from collections.abc import Sequence
@@ -22,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from spark_gym.files import publish_file, remove_stale_staging, staging_path
 
 LOG = logging.getLogger(__name__)
 DEFAULT_CACHE = Path(os.environ.get("SPARK_GYM_CACHE", Path.home() / ".cache" / "spark-gym")) / "features"
@@ -144,10 +145,10 @@ def cached_features(
     pipeline = FeaturePipeline.for_frames(encoder, image_size, dtype=dtype, owner="spark_gym.bc")
     features = [pipeline.episode_features(clip) for clip in frames]
     folder.mkdir(parents=True, exist_ok=True)
-    _remove_stale_staging(folder, key)
-    staging = folder / f".{key}.{socket.gethostname()}.{os.getpid()}.tmp.npz"
+    remove_stale_staging(path, ".tmp.npz")
+    staging = staging_path(path, ".tmp.npz")
     np.savez(staging, **{f"episode_{i}": f for i, f in enumerate(features)})
-    os.replace(staging, path)
+    publish_file(staging, path, replace=True)  # an equal key means equal contents: a racing twin may win
     return CachedFeatures(features, path, from_cache=False, frames_encoded=sum(lengths))
 
 
@@ -162,25 +163,6 @@ def _read_cache(path: Path) -> list[np.ndarray] | None:
                     type(exc).__name__, exc)  # fmt: skip
         path.unlink(missing_ok=True)
         return None
-
-
-def _remove_stale_staging(folder: Path, key: str) -> None:
-    """Delete this key's half-written files left by processes of this host that died (kill -9) before renaming
-    them (a cache shared between hosts keeps the others': their writers cannot be checked from here)."""
-    for stale in folder.glob(f".{key}.{socket.gethostname()}.*.tmp.npz"):
-        pid = stale.name.split(".")[-3]
-        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
-            stale.unlink(missing_ok=True)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def history_inputs(features: np.ndarray, frame_stack: int, fusion: str) -> np.ndarray:

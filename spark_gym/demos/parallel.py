@@ -1,13 +1,18 @@
 """Ordered parallel map over spawned worker processes (one simulator per process).
 
 Workers are started with ``spawn``: MuJoCo's EGL context hangs forever in a ``fork``-ed child of a
-process that has rendered, and hung workers outlive their parent.
+process that has rendered, and hung workers outlive their parent. Each worker asks the kernel to kill it when its
+parent dies (Linux ``PR_SET_PDEATHSIG``), so a ``kill -9`` of the parent leaves no worker (and so no resource
+tracker, which exits when the last process holding its pipe is gone) behind.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import multiprocessing
 import os
+import signal
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -55,7 +60,8 @@ def ordered_map(
             _release_worker_state()
         return
     context = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=initializer, initargs=initargs)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_start_worker,
+                               initargs=(os.getpid(), initializer, *initargs))  # fmt: skip
     pending: deque[Future] = deque()
     source = iter(items)
     try:
@@ -74,6 +80,23 @@ def ordered_map(
         for future in pending:
             future.cancel()
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _start_worker(parent: int, initializer: Callable[..., None], *initargs: Any) -> None:
+    """Die with the parent, then run the real initializer."""
+    die_with_parent(parent)
+    initializer(*initargs)
+
+
+def die_with_parent(parent: int) -> bool:
+    """Have the kernel SIGKILL this process when ``parent`` exits (Linux); ``False`` where unsupported."""
+    name = ctypes.util.find_library("c")
+    prctl = getattr(ctypes.CDLL(name), "prctl", None) if name else None
+    if prctl is None or prctl(1, int(signal.SIGKILL), 0, 0, 0) != 0:  # 1 = PR_SET_PDEATHSIG
+        return False
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+    return True
 
 
 _RELEASERS: list[Callable[[], None]] = []

@@ -29,9 +29,9 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import logging
 import os
 import shutil
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -39,7 +39,10 @@ from typing import Any
 import numpy as np
 
 from ..errors import require
+from ..files import publish_file, remove_stale_staging, staging_path
 from .records import FORMAT_NAME, FORMAT_VERSION, SIM_STATE_SPEC, DemoMeta, Episode, View, library_versions
+
+LOG = logging.getLogger(__name__)
 
 __all__ = [
     "FORMAT_NAME",
@@ -118,7 +121,7 @@ def write_pixels(group: Any, view: View, frames: np.ndarray, render_quality: str
 
 
 def _temp_beside(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
+    return staging_path(path)
 
 
 def check_writable_target(path: str | os.PathLike, *, overwrite: bool = False, argument: str = "out") -> Path:
@@ -158,6 +161,9 @@ class DemoWriter:
 
     def __init__(self, path: str | os.PathLike, *, overwrite: bool = False) -> None:
         self.path = check_writable_target(path, overwrite=overwrite)
+        self.overwrite = overwrite
+        for stale in remove_stale_staging(self.path):
+            LOG.warning("removed %s, a demo file left half-written by a writer that died", stale)
         self._temp = _temp_beside(self.path)
         self._file = _h5py().File(self._temp, "w")
         self._file.create_group("episodes")
@@ -169,13 +175,25 @@ class DemoWriter:
         self.count += 1
 
     def close(self, meta: DemoMeta) -> Path:
-        """Write the root attributes, flush, and rename the file into place."""
+        """Write the root attributes, flush, and move the file into place.
+
+        Raises:
+            FileExistsError: without ``overwrite``, another writer created the target meanwhile (checked atomically:
+                neither result is replaced); this writer's demos are kept beside it, under the name given.
+        """
         self._file.attrs.update(meta.to_attrs())
         self._file.attrs["episodes"] = self.count
         self._file.attrs["model_state_fields"] = json.dumps(_model_fields())
         self._file.close()
-        os.replace(self._temp, self.path)
-        return self.path
+        try:
+            return publish_file(self._temp, self.path, replace=self.overwrite)
+        except FileExistsError:
+            kept = self.path.with_name(f"{self.path.stem}.{os.getpid()}{self.path.suffix}")
+            os.replace(self._temp, kept)
+            raise FileExistsError(
+                f"{str(self.path)!r} was created by another writer while this one collected; it was not replaced. "
+                f"These {self.count} episodes were kept as {str(kept)!r}: compare, then rename one or pass overwrite"
+            ) from None
 
     def abort(self) -> None:
         """Drop what was written; the target is left as it was."""

@@ -7,7 +7,6 @@ import dataclasses
 import json
 import os
 import shutil
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ import torch
 import torch.utils.checkpoint
 from torch import nn
 
+from ..files import remove_stale_staging, replace_directory, staging_path
 from .families import Family
 from .preprocess import Normalizer, as_image_tensor, resize_and_crop
 from .registry import PreprocessConfig
@@ -291,12 +291,14 @@ class SparkEncoder(nn.Module):
         if provenance:
             self.provenance.update(provenance)
         target.parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+        remove_stale_staging(target)
+        staging = staging_path(target)
+        staging.mkdir()
         try:
             self.backbone.save_pretrained(staging, safe_serialization=True)
             with open(staging / META_FILE, "w") as fh:
                 json.dump(self.metadata(), fh, indent=2)
-            _replace_directory(staging, target)
+            replace_directory(staging, target)
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise
@@ -323,15 +325,3 @@ def _gather_patches(tokens: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"keep holds indices outside [0, {count}) (N = {count} patches)")
     index = keep.to(tokens.device, torch.int64).unsqueeze(-1).expand(-1, -1, width)
     return torch.gather(tokens, 1, index)
-
-
-def _replace_directory(staging: Path, target: Path) -> None:
-    if not target.exists():
-        os.replace(staging, target)
-        return
-    # Two renames: the old directory stays whole until the new one is in place.
-    retired = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))
-    retired.rmdir()
-    os.replace(target, retired)
-    os.replace(staging, target)
-    shutil.rmtree(retired, ignore_errors=True)

@@ -127,7 +127,8 @@ def test_a_damaged_cache_entry_is_named_removed_and_recomputed(demos, tmp_path, 
     first.path.write_bytes(bytes(data))
     import socket
 
-    stale = tmp_path / f".{first.path.stem}.{socket.gethostname()}.999999.tmp.npz"  # a dead writer's leftover
+    host = socket.gethostname().replace(".", "-")
+    stale = tmp_path / f".{first.path.name}.{host}.999999.ab12cd34.tmp.npz"  # a dead writer's leftover
     stale.write_bytes(b"half")
     with caplog.at_level(logging.WARNING, logger="spark_gym.bc.dataset"):
         again = cached_features(demos, episodes, encoder, **kwargs)

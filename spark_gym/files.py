@@ -1,0 +1,126 @@
+"""Crash-safe file publishing shared by every writer (demo files, feature cache, encoder and agent directories).
+
+- :func:`staging_path`: a temporary sibling whose name carries the host and the writer's pid, so that
+  :func:`remove_stale_staging` can tell a dead writer's leftover (kill -9) from a live writer's file.
+- :func:`publish_file`: rename into place, either replacing or refusing to replace (an atomic hard link, so two
+  writers racing for one name cannot silently replace each other's result).
+- :func:`replace_directory`: swap a finished directory into place so that the name always holds either the old or
+  the new one (Linux ``renameat2(RENAME_EXCHANGE)``; two renames elsewhere).
+
+Standard library only: any layer may use it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import errno
+import os
+import shutil
+import socket
+import uuid
+from pathlib import Path
+
+_AT_FDCWD = -100
+_RENAME_EXCHANGE = 2
+
+
+def staging_path(target: str | os.PathLike[str], suffix: str = ".tmp") -> Path:
+    """``.<name>.<host>.<pid>.<random><suffix>`` beside ``target``."""
+    target = Path(target)
+    host = socket.gethostname().replace(".", "-")
+    return target.with_name(f".{target.name}.{host}.{os.getpid()}.{uuid.uuid4().hex[:8]}{suffix}")
+
+
+def process_alive(pid: int) -> bool:
+    """Whether a process with this pid exists on this host (one we may not signal counts as alive)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_staging(target: str | os.PathLike[str], suffix: str = ".tmp") -> list[Path]:
+    """Delete the staging files and folders of ``target`` left by dead writers of this host; return them.
+
+    Leftovers of other hosts (a shared folder) are kept: their writers cannot be checked from here.
+    """
+    target = Path(target)
+    host = socket.gethostname().replace(".", "-")
+    removed = []
+    for stale in target.parent.glob(f".{target.name}.{host}.*{suffix}"):
+        pid = stale.name[len(f".{target.name}.{host}.") :].split(".", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not process_alive(int(pid)):
+            if stale.is_dir():
+                shutil.rmtree(stale, ignore_errors=True)
+            else:
+                stale.unlink(missing_ok=True)
+            removed.append(stale)
+    return removed
+
+
+def publish_file(staging: str | os.PathLike[str], target: str | os.PathLike[str], *, replace: bool) -> Path:
+    """Move a finished ``staging`` file to ``target``.
+
+    With ``replace=False`` the move is a hard link plus unlink: it fails (``FileExistsError``) if ``target`` appeared
+    meanwhile, whoever created it, and ``staging`` is then left in place for the caller to keep or drop.
+    """
+    staging, target = Path(staging), Path(target)
+    if replace:
+        os.replace(staging, target)
+        return target
+    try:
+        os.link(staging, target)
+    except FileExistsError:
+        raise
+    except OSError as exc:
+        if exc.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EXDEV):
+            raise
+        # A filesystem without hard links: an existence check, then the rename (not atomic).
+        if target.exists():
+            raise FileExistsError(errno.EEXIST, "exists", str(target)) from exc
+        os.replace(staging, target)
+        return target
+    staging.unlink()
+    return target
+
+
+def _exchange(first: Path, second: Path) -> bool:
+    """Atomically swap two paths (Linux renameat2); ``False`` where unsupported."""
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    libc = ctypes.CDLL(name, use_errno=True)
+    rename = getattr(libc, "renameat2", None)
+    if rename is None:
+        return False
+    done = rename(_AT_FDCWD, os.fsencode(first), _AT_FDCWD, os.fsencode(second), _RENAME_EXCHANGE)
+    if done == 0:
+        return True
+    code = ctypes.get_errno()
+    if code in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False
+    raise OSError(code, os.strerror(code), str(second))
+
+
+def replace_directory(staging: str | os.PathLike[str], target: str | os.PathLike[str]) -> Path:
+    """Put the finished directory ``staging`` at ``target`` (replacing what is there) and delete the old one.
+
+    At every moment ``target`` holds a whole directory, the old or the new: an atomic exchange where the kernel
+    offers it; elsewhere two renames, where a kill between them leaves the old one under a ``.old`` staging name.
+    """
+    staging, target = Path(staging), Path(target)
+    if not target.exists():
+        os.replace(staging, target)
+        return target
+    if _exchange(staging, target):
+        shutil.rmtree(staging, ignore_errors=True)  # now the old directory
+        return target
+    retired = staging_path(target, ".old")
+    os.replace(target, retired)
+    os.replace(staging, target)
+    shutil.rmtree(retired, ignore_errors=True)
+    return target
