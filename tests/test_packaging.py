@@ -52,7 +52,8 @@ def test_mujoco_gl_defaults_to_egl_but_respects_the_user():
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
     assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True).stdout.strip() == "egl"
     face = "import os, spark_gym; print(os.environ.get('MUJOCO_GL'))"
-    assert subprocess.run([sys.executable, "-c", face], env=env, capture_output=True, text=True).stdout.strip() == "None"
+    out = subprocess.run([sys.executable, "-c", face], env=env, capture_output=True, text=True).stdout.strip()
+    assert out == "None"
     env["MUJOCO_GL"] = "osmesa"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True).stdout.strip()
     assert out == "osmesa"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import threading
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -44,11 +45,8 @@ class FrameEncoder:
         channels_first: bool,
         owner: str,
     ) -> None:
-        import torch
-
         from spark_gym.encoders.encoder import SparkEncoder, dtype_name, parse_device, parse_dtype
 
-        self._torch = torch
         self.dtype = parse_dtype(dtype)
         if isinstance(encoder, SparkEncoder):
             if device is not None and parse_device(device) != encoder.device:
@@ -68,9 +66,29 @@ class FrameEncoder:
     def embed_dim(self) -> int:
         return self.encoder.embed_dim
 
+    def __deepcopy__(self, memo: dict[int, Any]) -> FrameEncoder:
+        """A copy that shares the encoder: wrapped envs copy without copying the model's weights."""
+        twin = object.__new__(FrameEncoder)  # not copy.copy: that would go through __reduce__ (reload by spec)
+        twin.__dict__.update(self.__dict__)
+        memo[id(self)] = twin
+        return twin
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickled by the encoder's spec (a preset or a saved directory), loaded again where it is unpickled:
+        subprocesses get the spec, never pickled weights."""
+        spec = str(self.encoder.source)
+        if not _loadable(spec):
+            raise TypeError(
+                f"cannot pickle a wrapper whose encoder ({spec!r}) exists only in memory: save it "
+                "(encoder.save_pretrained('dir')) and wrap with encoder='dir', which pickles as that path"
+            )
+        fingerprint = self.encoder.fingerprint(provenance=False)
+        return (_by_spec, (spec, self.device, self.dtype_name, self.channels_first, fingerprint))
+
     def __call__(self, frames: np.ndarray) -> np.ndarray:
         """Encode frames: uint8 or [0, 1] float, (B, H, W, 3) or (B, 3, H, W) -> float32 (B, D)."""
-        torch = self._torch
+        import torch
+
         batch = torch.from_numpy(np.ascontiguousarray(frames))
         if batch.is_floating_point():
             if not self.channels_first:
@@ -80,3 +98,20 @@ class FrameEncoder:
         with torch.inference_mode():
             cls = self.encoder(batch, dtype=self.dtype).cls
         return cls.float().cpu().numpy()
+
+
+def _loadable(spec: str) -> bool:
+    from spark_gym.encoders import list_encoders
+
+    return spec in list_encoders() or spec.startswith("hf:") or Path(spec).is_dir()
+
+
+def _by_spec(spec: str, device: str, dtype: str, channels_first: bool, fingerprint: str) -> FrameEncoder:
+    frames = FrameEncoder(spec, device=device, dtype=dtype, channels_first=channels_first, owner="unpickled wrapper")
+    if frames.encoder.fingerprint(provenance=False) != fingerprint:
+        raise ValueError(
+            f"the wrapper was pickled with an encoder named {spec!r} whose weights differ from what {spec!r} loads "
+            "here (changed in memory, or another version on this machine); save the encoder (save_pretrained) and "
+            "wrap with its directory"
+        )
+    return frames

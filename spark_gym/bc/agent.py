@@ -99,9 +99,7 @@ class BCAgent:
                pipeline: dict[str, Any], chunk: int, action_space: Any, protocol: dict[str, Any] | None = None,
                centre_crop: float | None = None) -> BCAgent:  # fmt: skip
         """An agent from the parts BC training has (``encoder=None``: an oracle-state agent)."""
-        from .dataset import encoder_fingerprint
-
-        sha256 = None if encoder is None else encoder_fingerprint(encoder, provenance=False)
+        sha256 = None if encoder is None else encoder.fingerprint(provenance=False)
         config = AgentConfig(
             env_id=env_id, env_kwargs=dict(env_kwargs), inputs="oracle-state" if encoder is None else "features",
             encoder=None if encoder is None else str(encoder.source), pipeline=dict(pipeline), chunk=int(chunk),
@@ -202,8 +200,6 @@ class BCAgent:
 
         from spark_gym.encoders import load_encoder
 
-        from .dataset import encoder_fingerprint
-
         folder = Path(directory)
         if not (folder / CONFIG_FILE).is_file() or not (folder / POLICY_FILE).is_file():
             raise FileNotFoundError(
@@ -219,10 +215,7 @@ class BCAgent:
             encoder = load_encoder(spec, device=device)
             if config.centre_crop is not None:
                 encoder = encoder.with_centre_crop(config.centre_crop)
-            if (
-                config.encoder_sha256 is not None
-                and encoder_fingerprint(encoder, provenance=False) != config.encoder_sha256
-            ):
+            if config.encoder_sha256 is not None and encoder.fingerprint(provenance=False) != config.encoder_sha256:
                 raise ValueError(
                     f"the encoder {str(spec)!r} of agent {str(folder)!r} is not the one it was trained with (its "
                     "weights or preprocessing changed); retrain the agent or restore that encoder"

@@ -29,22 +29,8 @@ DEFAULT_CACHE = Path(os.environ.get("SPARK_GYM_CACHE", Path.home() / ".cache" / 
 
 
 def encoder_fingerprint(encoder: Any, *, provenance: bool = True) -> str:
-    """sha256 over the encoder's metadata and every weight's bytes: equal only for identical encoders.
-
-    ``provenance=False`` hashes only what decides the features (family, preprocessing, weights), not where the
-    encoder was loaded from or its history: a saved copy reloaded elsewhere then has the same fingerprint.
-    """
-    import torch
-
-    meta = encoder.metadata()
-    if not provenance:
-        meta = {key: meta[key] for key in ("family", "model_type", "embed_dim", "patch_size", "preprocess")}
-    digest = hashlib.sha256()
-    digest.update(json.dumps(meta, sort_keys=True, default=str).encode())
-    for name, tensor in encoder.state_dict().items():
-        digest.update(name.encode())
-        digest.update(tensor.detach().to("cpu", torch.float32).contiguous().numpy().tobytes())
-    return digest.hexdigest()
+    """``encoder.fingerprint(provenance=...)``: sha256 over its metadata and weights (kept for existing callers)."""
+    return encoder.fingerprint(provenance=provenance)
 
 
 def file_fingerprint(path: str | os.PathLike) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import json
 import os
 import shutil
@@ -267,6 +268,22 @@ class SparkEncoder(nn.Module):
             "provenance": self.provenance,
             "spark_gym_version": __version__,
         }
+
+    def fingerprint(self, *, provenance: bool = True) -> str:
+        """sha256 over the metadata and every weight's bytes (as float32): equal only for identical encoders.
+
+        ``provenance=False`` hashes only what decides the features (family, preprocessing, weights), not where the
+        encoder was loaded from or its history: a saved copy reloaded elsewhere then has the same fingerprint.
+        """
+        meta = self.metadata()
+        if not provenance:
+            meta = {key: meta[key] for key in ("family", "model_type", "embed_dim", "patch_size", "preprocess")}
+        digest = hashlib.sha256()
+        digest.update(json.dumps(meta, sort_keys=True, default=str).encode())
+        for name, tensor in self.state_dict().items():
+            digest.update(name.encode())
+            digest.update(tensor.detach().to("cpu", torch.float32).contiguous().numpy().tobytes())
+        return digest.hexdigest()
 
     def save_pretrained(self, directory: str | os.PathLike[str], *, provenance: dict[str, Any] | None = None) -> Path:
         """Write the encoder to ``directory`` atomically and return its path.

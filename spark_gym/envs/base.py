@@ -66,6 +66,20 @@ class PixelTaskEnv(gym.Env, abc.ABC):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 30}
     suite: ClassVar[str] = ""
 
+    def __new__(cls, *args: Any, **kwargs: Any) -> PixelTaskEnv:
+        env = super().__new__(cls)
+        # What rebuilds this env: copies (deepcopy, pickle, cloudpickle) are fresh twins built from it.
+        env._init_args = (args, dict(kwargs))
+        return env
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Copies are fresh twins: the simulators' own objects (MuJoCo models and GL contexts, Meta-World's
+        generated classes, moved cameras) do not survive copying, so a copy is built anew from the constructor's
+        arguments. It starts un-reset: ``copy.reset(seed=s)`` equals ``env.reset(seed=s)``, pixels included, and
+        a step before that raises (a mid-episode copy cannot continue the episode)."""
+        args, kwargs = self._init_args
+        return (_twin, (type(self), args, kwargs))
+
     def __init__(
         self,
         *,
@@ -286,6 +300,11 @@ class PixelTaskEnv(gym.Env, abc.ABC):
         return self._observation(), info
 
     def step(self, action: Any):
+        if self._frame is None:
+            raise gym.error.ResetNeeded(
+                f"{type(self).__name__}: call reset() before step() (a copied env starts un-reset: copies are rebuilt "
+                "from the constructor's arguments, not from the episode's state)"
+            )
         action = np.asarray(action, dtype=np.float32)
         if action.shape != self.action_space.shape:
             raise ValueError(
@@ -305,3 +324,7 @@ class PixelTaskEnv(gym.Env, abc.ABC):
         if self._camera is not None:
             self._camera.close()
         super().close()
+
+
+def _twin(cls: type[PixelTaskEnv], args: tuple[Any, ...], kwargs: dict[str, Any]) -> PixelTaskEnv:
+    return cls(*args, **kwargs)

@@ -117,3 +117,19 @@ def test_bad_input(tmp_path):
     with pytest.raises(ValueError, match="needs its encoder"):
         BCAgent(oracle.policy, agent().config)
     assert Path(saved).is_dir()
+
+
+def test_for_frames_matches_a_registered_env_space():
+    import gymnasium as gym
+
+    from spark_gym.wrappers import FeaturePipeline
+
+    ENCODER = "vit-micro-random"
+    env = gym.make("SparkGym/Metaworld-reach-v0", image_size=32)
+    try:
+        online = FeaturePipeline(env.observation_space, ENCODER, frame_stack=3, fusion="flare")
+    finally:
+        env.close()
+    offline = FeaturePipeline.for_frames(ENCODER, 32, proprio_dim=4, frame_stack=3, fusion="flare")
+    assert online.observation_space.shape == offline.observation_space.shape == (3 * 64 + 4,)
+    assert online.options() == offline.options()

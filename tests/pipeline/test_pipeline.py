@@ -1,5 +1,9 @@
-"""``FeaturePipeline``: offline rows equal the online wrappers' observations for the same recorded episode; the
-final observations and partial resets of vector envs; its errors."""
+"""``FeaturePipeline``: offline rows equal the online wrappers' observations for the same recorded episode (single
+and vector, every history and output form); the final observations of autoreset envs; its errors.
+
+On the registered SparkGym envs (mujoco.Renderer), not in tests/wrappers: that folder's gymnasium pendulum viewers
+return stale frames once other GL contexts come and go in the same process (see the Makefile).
+"""
 
 from __future__ import annotations
 
@@ -8,28 +12,43 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
+import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids)
 from spark_gym.encoders import load_encoder
 from spark_gym.wrappers import FeaturePipeline, SparkObservationWrapper, SparkVectorObservationWrapper
 
-from .conftest import ENCODER, Tap, VectorTap, pendulum_dict, pendulum_vec
-
 pytestmark = pytest.mark.sim
+ENV = "SparkGym/Metaworld-reach-v0"
+ENCODER = "vit-micro-random"
+
+
+class Tap(gym.ObservationWrapper):
+    """Keeps the last raw observation that passed through (batched or not)."""
+
+    def observation(self, obs):
+        self.last = obs
+        return obs
+
+
+class VectorTap(gym.vector.VectorObservationWrapper):
+    def observations(self, obs):
+        self.last = obs
+        return obs
 
 
 @pytest.mark.parametrize("output", ["flat", "dict"])
 @pytest.mark.parametrize(("frame_stack", "fusion"), [(1, "concat"), (3, "concat"), (3, "flare")])
 def test_episode_inputs_equal_the_single_wrapper_online(closing, frame_stack, fusion, output):
-    tap = Tap(pendulum_dict())
-    env = SparkObservationWrapper(tap, encoder=ENCODER, proprio_key="state", frame_stack=frame_stack, fusion=fusion,
-                                  output=output)  # fmt: skip
+    tap = Tap(gym.make(ENV, image_size=32))
+    env = SparkObservationWrapper(tap, encoder=ENCODER, frame_stack=frame_stack, fusion=fusion, output=output)
     closing.append(env)
     obs, _ = env.reset(seed=3)
-    online, frames, state = [obs], [tap.last["pixels"]], [tap.last["state"]]
+    online, frames, state = [obs], [tap.last["pixels"]], [tap.last["proprio"]]
+    rng = np.random.default_rng(0)
     for _ in range(8):
-        obs, *_ = env.step(np.zeros(1, np.float32))
+        obs, *_ = env.step(rng.uniform(-1, 1, 4).astype(np.float32))
         online.append(obs)
         frames.append(tap.last["pixels"])
-        state.append(tap.last["state"])
+        state.append(tap.last["proprio"])
     offline = env.pipeline.episode_inputs(np.stack(frames), np.stack(state))
     if output == "dict":
         for key in ("features", "proprio"):
@@ -45,17 +64,18 @@ def test_episode_inputs_equal_the_single_wrapper_online(closing, frame_stack, fu
 
 
 def test_episode_inputs_equal_each_sub_env_of_the_vector_wrapper(closing):
-    tap = VectorTap(pendulum_vec(2))
-    envs = SparkVectorObservationWrapper(tap, encoder=ENCODER, proprio_key="state", frame_stack=2, fusion="flare")
+    tap = VectorTap(gym.make_vec(ENV, num_envs=2, vectorization_mode="sync", image_size=32))
+    envs = SparkVectorObservationWrapper(tap, encoder=ENCODER, frame_stack=2, fusion="flare")
     closing.append(envs)
     obs, _ = envs.reset(seed=[1, 2])
-    online, frames, state = [obs], [tap.last["pixels"]], [tap.last["state"]]
+    online, frames, state = [obs], [tap.last["pixels"]], [tap.last["proprio"]]
+    rng = np.random.default_rng(1)
     for _ in range(5):
-        obs, _, term, trunc, _ = envs.step(np.zeros((2, 1), np.float32))
-        assert not (term | trunc).any()  # a short, upright start: no autoreset inside the compared steps
+        obs, _, term, trunc, _ = envs.step(rng.uniform(-1, 1, (2, 4)).astype(np.float32))
+        assert not (term | trunc).any()  # no autoreset inside the compared steps (500-step episodes)
         online.append(obs)
         frames.append(tap.last["pixels"])
-        state.append(tap.last["state"])
+        state.append(tap.last["proprio"])
     online_rows, frames, state = np.stack(online), np.stack(frames), np.stack(state)
     for i in range(2):
         offline = envs.pipeline.episode_inputs(frames[:, i], state[:, i])
@@ -80,15 +100,12 @@ def test_final_observations_are_encoded_on_the_history_before_the_reset():
     np.testing.assert_array_equal(inputs[1], np.concatenate([restarted, restarted]))  # a new history
 
 
-def test_for_frames_matches_a_registered_env_space():
-    env = gym.make("SparkGym/Metaworld-reach-v0", image_size=32)
-    try:
-        online = FeaturePipeline(env.observation_space, ENCODER, frame_stack=3, fusion="flare")
-    finally:
+@pytest.fixture
+def closing():
+    envs: list = []
+    yield envs
+    for env in envs:
         env.close()
-    offline = FeaturePipeline.for_frames(ENCODER, 32, proprio_dim=4, frame_stack=3, fusion="flare")
-    assert online.observation_space.shape == offline.observation_space.shape == (3 * 64 + 4,)
-    assert online.options() == offline.options()
 
 
 def test_bad_input():
