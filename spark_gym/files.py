@@ -15,6 +15,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import errno
+import hashlib
 import os
 import shutil
 import socket
@@ -30,6 +31,15 @@ def staging_path(target: str | os.PathLike[str], suffix: str = ".tmp") -> Path:
     target = Path(target)
     host = socket.gethostname().replace(".", "-")
     return target.with_name(f".{target.name}.{host}.{os.getpid()}.{uuid.uuid4().hex[:8]}{suffix}")
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """Hex SHA-256 of a file's bytes, read in 4 MiB blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 22), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def process_alive(pid: int) -> bool:

@@ -18,7 +18,7 @@ import torch
 import torch.utils.checkpoint
 from torch import nn
 
-from ..files import remove_stale_staging, replace_directory, staging_path
+from ..files import file_sha256, remove_stale_staging, replace_directory, staging_path
 from .families import Family
 from .preprocess import Normalizer, as_image_tensor, resize_and_crop
 from .registry import PreprocessConfig
@@ -313,8 +313,10 @@ class SparkEncoder(nn.Module):
         staging.mkdir()
         try:
             self.backbone.save_pretrained(staging, safe_serialization=True)
+            # Digests of the backend's files, checked by load_encoder: safetensors has no checksum of its own.
+            files = {p.name: file_sha256(p) for p in sorted(staging.iterdir()) if p.is_file()}
             with open(staging / META_FILE, "w") as fh:
-                json.dump(self.metadata(), fh, indent=2)
+                json.dump({**self.metadata(), "files_sha256": files}, fh, indent=2)
             replace_directory(staging, target)
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)

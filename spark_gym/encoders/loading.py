@@ -175,8 +175,22 @@ def _hf_call(ref: str, is_local: bool, what: str, *, family: Family | None = Non
             return AutoModel.from_pretrained(ref, trust_remote_code=True, local_files_only=local_only)
 
     if is_local:
+        from safetensors import SafetensorError
+
         try:
             return call(True)
+        except SafetensorError as exc:
+            raise EncoderLoadError(
+                f"the weights file in {ref!r} is damaged ({exc}): truncated or overwritten. Save or copy the encoder "
+                "again"
+            ) from exc
+        except RuntimeError as exc:
+            if "mismatched" not in str(exc) and "size mismatch" not in str(exc):
+                raise
+            raise EncoderLoadError(
+                f"the weights in {ref!r} do not fit its config.json (tensor shapes differ: another model's weights "
+                "were copied in). Save the encoder again with save_pretrained"
+            ) from exc
         except (OSError, ValueError) as exc:
             raise EncoderLoadError(f"could not load the Hugging Face model directory {ref!r}: {exc}") from exc
     try:
@@ -330,6 +344,22 @@ def _parse_processor(data: dict[str, Any]) -> PreprocessConfig:
 
 
 # -- our own directories -----------------------------------------------------------------------
+def _verify_files(path: Path, digests: dict[str, str] | None) -> None:
+    """Check the backend's files against the digests save_pretrained recorded (directories saved before digests
+    were recorded, and Hugging Face directories, have none)."""
+    from ..files import file_sha256
+
+    for name, expected in (digests or {}).items():
+        file = path / name
+        if not file.is_file():
+            raise EncoderLoadError(f"{str(file)!r} is missing from the encoder directory; save the encoder again")
+        if file_sha256(file) != expected:
+            raise EncoderLoadError(
+                f"{str(file)!r} does not match the SHA-256 recorded when it was saved: the file is damaged (truncated "
+                "or changed on disk). Save or copy the encoder again"
+            )
+
+
 def _load_directory(path: Path, *, trust_remote_code: bool) -> SparkEncoder:
     meta_path = path / META_FILE
     if not meta_path.exists():
@@ -346,6 +376,7 @@ def _load_directory(path: Path, *, trust_remote_code: bool) -> SparkEncoder:
     if meta.get("format") != META_FORMAT or meta.get("family") not in FAMILY_TABLE:
         raise EncoderLoadError(f"{str(meta_path)!r} is not spark-gym encoder metadata (format/family missing)")
     family = FAMILY_TABLE[meta["family"]]
+    _verify_files(path, meta.get("files_sha256"))
     config = _hf_call(str(path), True, "config")
     if config.model_type not in family.model_types:
         raise EncoderLoadError(

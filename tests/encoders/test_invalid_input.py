@@ -61,6 +61,34 @@ def test_damaged_metadata(enc, tmp_path):
         load_encoder(path)
 
 
+@pytest.mark.parametrize("harm", ["truncate", "flip", "other model"])
+def test_damaged_or_foreign_weights_are_named_with_the_fix(enc, tmp_path, harm):
+    path = enc.save_pretrained(tmp_path / "enc")
+    weights = path / "model.safetensors"
+    data = bytearray(weights.read_bytes())
+    if harm == "truncate":
+        del data[len(data) // 2 :]
+    elif harm == "flip":
+        data[-100] ^= 0xFF  # inside a tensor: safetensors itself would not notice
+    else:
+        data = bytearray(
+            (load_encoder("vit-tiny-random").save_pretrained(tmp_path / "tiny") / weights.name).read_bytes()
+        )
+    weights.write_bytes(bytes(data))
+    with pytest.raises(EncoderLoadError, match=r"model\.safetensors' does not match the SHA-256 .* Save or copy"):
+        load_encoder(path)
+    # A directory saved before digests were recorded: the formats' own checks, still named and with the fix.
+    meta = json.loads((path / META_FILE).read_text())
+    del meta["files_sha256"]
+    (path / META_FILE).write_text(json.dumps(meta))
+    if harm == "flip":
+        assert load_encoder(path).embed_dim == enc.embed_dim  # undetectable without the digest
+        return
+    match = "is damaged .* truncated" if harm == "truncate" else "do not fit its config.json"
+    with pytest.raises(EncoderLoadError, match=match):
+        load_encoder(path)
+
+
 def test_metadata_from_another_model(enc, tmp_path):
     path = enc.save_pretrained(tmp_path / "enc")
     meta = json.loads((path / META_FILE).read_text())
