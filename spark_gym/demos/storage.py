@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import json
 import logging
 import os
@@ -61,7 +62,8 @@ __all__ = [
     "write_demos",
     "write_pixels",
 ]
-_NUMERIC = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+# fletcher32: HDF5's own per-chunk checksum, verified on every read (a damaged chunk raises instead of loading).
+_NUMERIC = {"compression": "gzip", "compression_opts": 4, "shuffle": True, "fletcher32": True}
 
 
 def _h5py() -> Any:
@@ -70,6 +72,40 @@ def _h5py() -> Any:
 
 def _pixel_path(view: View) -> str:
     return f"pixels/{view[0]}/{int(view[1])}"
+
+
+class _Damaged(ValueError):
+    """An episode whose stored bytes do not match their digest."""
+
+
+def _digest(parts: list[tuple[str, Any]]) -> str:
+    """SHA-256 over named values (arrays by dtype, shape and bytes; scalars by repr; None marked)."""
+    digest = hashlib.sha256()
+    for name, value in parts:
+        digest.update(name.encode())
+        if isinstance(value, np.ndarray):
+            array = np.ascontiguousarray(value)
+            digest.update(f"{array.dtype}{array.shape}".encode())
+            digest.update(array.tobytes())
+        else:
+            digest.update(repr(value).encode())
+    return digest.hexdigest()
+
+
+def _episode_digest(episode: Episode) -> str:
+    """Everything of an episode but its pixels, as stored (the dtypes the file holds)."""
+
+    def cast(value: Any, dtype: Any) -> Any:
+        return None if value is None else np.asarray(value, dtype=dtype)
+
+    return _digest([
+        ("seed", int(episode.seed)), ("length", int(episode.length)), ("terminated", bool(episode.terminated)),
+        ("truncated", bool(episode.truncated)), ("score", None if episode.score is None else float(episode.score)),
+        ("actions", cast(episode.actions, np.float32)), ("rewards", cast(episode.rewards, np.float64)),
+        ("states", cast(episode.states, np.float64)), ("proprio", cast(episode.proprio, np.float32)),
+        ("successes", cast(episode.successes, np.bool_)), ("sim_states", cast(episode.sim_states, np.float64)),
+        ("model_state", cast(episode.model_state, np.float64)),
+    ])  # fmt: skip
 
 
 def _write_episode(group: Any, episode: Episode) -> None:
@@ -81,6 +117,8 @@ def _write_episode(group: Any, episode: Episode) -> None:
         attrs["success"] = bool(episode.success)
     if episode.score is not None:
         attrs["score"] = float(episode.score)
+    # Checked on every read: HDF5's checksums do not cover every byte (a damaged link name or heap reads silently).
+    attrs["sha256"] = _episode_digest(episode)
     group.attrs.update(attrs)
     arrays = {
         "actions": (episode.actions, np.float32, (T, -1)),
@@ -115,7 +153,11 @@ def write_pixels(group: Any, view: View, frames: np.ndarray, render_quality: str
     path = _pixel_path(view)
     if path in group:
         del group[path]
-    dataset = group.create_dataset(path, data=frames, chunks=(1, size, size, 3), compression="gzip", compression_opts=4)
+    dataset = group.create_dataset(path, data=frames, chunks=(1, size, size, 3), compression="gzip", compression_opts=4,
+                                   fletcher32=True)  # fmt: skip
+    dataset.attrs["sha256"] = _digest([("pixels", frames)])
+    views = {tuple(v) for v in json.loads(group.attrs.get("views", "[]"))} | {(view[0], size)}
+    group.attrs["views"] = json.dumps(sorted(views))  # what the group must list when read (a lost link is damage)
     if render_quality is not None:
         dataset.attrs["render_quality"] = render_quality
 
@@ -165,7 +207,8 @@ class DemoWriter:
         for stale in remove_stale_staging(self.path):
             LOG.warning("removed %s, a demo file left half-written by a writer that died", stale)
         self._temp = _temp_beside(self.path)
-        self._file = _h5py().File(self._temp, "w")
+        # libver "latest": HDF5 1.10+ metadata with checksums (a damaged chunk index would otherwise read as zeros)
+        self._file = _h5py().File(self._temp, "w", libver="latest")
         self._file.create_group("episodes")
         self.count = 0
 
@@ -311,9 +354,23 @@ class DemoFile:
         return all("sim_states" in self._file["episodes"][name] for name in self._names)
 
     def episode(self, index: int, *, pixels: bool | View | list[View] = True) -> Episode:
-        """Read episode ``index``; ``pixels``: True (every stored view), False, or the view(s) to read."""
+        """Read episode ``index``; ``pixels``: True (every stored view), False, or the view(s) to read.
+
+        Raises:
+            ValueError: the episode's data is damaged (HDF5's per-chunk checksums or decompression failed).
+        """
         if not 0 <= index < len(self._names):
             raise IndexError(f"episode index {index} out of range: the file holds {len(self._names)} episodes")
+        try:
+            return self._read_episode(index, pixels)
+        # h5py's checksum failures surface as OSError, KeyError or RuntimeError; a damaged structure as the others.
+        except (OSError, KeyError, RuntimeError, TypeError, _Damaged) as exc:
+            raise ValueError(
+                f"{str(self.path)!r}: episode {index} is damaged ({exc}); the file was truncated or changed on disk. "
+                "Collect the demos again (spark-gym demos collect ... --overwrite) or restore the file"
+            ) from exc
+
+    def _read_episode(self, index: int, pixels: bool | View | list[View]) -> Episode:
         group = self._file["episodes"][self._names[index]]
         attrs = group.attrs
 
@@ -335,8 +392,13 @@ class DemoFile:
             truncated=bool(attrs["truncated"]),
             score=float(attrs["score"]) if "score" in attrs else None,
         )
+        if "sha256" in attrs and _episode_digest(episode) != attrs["sha256"]:  # files before digests have none
+            raise _Damaged("its arrays do not match their SHA-256")
+        listed = sorted((c, int(s)) for c, sizes in group.get("pixels", {}).items() for s in sizes)
+        if "views" in attrs and listed != sorted(tuple(v) for v in json.loads(attrs["views"])):
+            raise _Damaged(f"it lists the views {listed}, not the {attrs['views']} it was written with")
         if pixels is True:
-            wanted = [(c, int(s)) for c, sizes in group.get("pixels", {}).items() for s in sizes]
+            wanted = listed
         elif pixels is False:
             wanted = []
         else:
@@ -349,7 +411,10 @@ class DemoFile:
                     f"{self.views or 'none'}); render them: spark-gym demos render --demos {self.path} "
                     f"--camera {view[0]} --size {view[1]}"
                 )
-            episode.pixels[(view[0], int(view[1]))] = group[path][()]
+            frames = group[path][()]
+            if "sha256" in group[path].attrs and _digest([("pixels", frames)]) != group[path].attrs["sha256"]:
+                raise _Damaged(f"the {view} frames do not match their SHA-256")
+            episode.pixels[(view[0], int(view[1]))] = frames
         return episode
 
     def __iter__(self) -> Iterator[Episode]:

@@ -115,6 +115,33 @@ def test_truncated_file_is_refused_and_the_folder_is_unharmed(tmp_path):
     assert len(load_demos(good)) == 1
 
 
+def test_a_flipped_byte_anywhere_in_the_data_is_refused_never_loaded(tmp_path):
+    """HDF5's per-chunk fletcher32 checksums: 40 random single-byte flips past the superblock, each either refused
+    with an error naming the file or (a flip in unused padding) leaving every array equal to the original."""
+    episodes = [make_episode(0, T=40), make_episode(1, T=40)]
+    good = write_demos(tmp_path / "good.hdf5", make_meta(), episodes)
+    data = good.read_bytes()
+    rng = np.random.default_rng(0)
+    refused = 0
+    for _ in range(40):
+        harmed = bytearray(data)
+        harmed[int(rng.integers(len(data) // 20, len(data)))] ^= 0xFF
+        bad = tmp_path / "bad.hdf5"
+        bad.write_bytes(bytes(harmed))
+        try:
+            loaded = load_demos(bad)
+        except ValueError as exc:
+            assert str(bad) in str(exc)
+            refused += 1
+            continue
+        for a, b in zip(loaded, episodes, strict=True):
+            for name in ("actions", "rewards", "states", "proprio", "sim_states", "model_state"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+            for view in b.pixels:
+                np.testing.assert_array_equal(a.pixels[view], b.pixels[view])
+    assert refused >= 30  # almost every byte of the file is data or its index
+
+
 def test_foreign_and_newer_files_are_refused(tmp_path):
     foreign = tmp_path / "foreign.hdf5"
     with h5py.File(foreign, "w") as file:
