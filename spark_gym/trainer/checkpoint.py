@@ -4,6 +4,9 @@ A checkpoint file appears complete or not at all: it is written to a temporary f
 folder, flushed to disk, then renamed over its final name (``os.replace`` is atomic on POSIX). Its SHA-256 goes to
 ``<name>.sha256`` before that rename, so damage after the write (a truncated copy, a flipped byte) is found on
 resume: :func:`load_latest` names a damaged checkpoint and resumes from the newest good one.
+
+These are the mechanism; what a run saves, when, and how it resumes is
+:class:`~spark_gym.trainer.checkpointer.Checkpointer`.
 """
 
 from __future__ import annotations

@@ -12,7 +12,8 @@ Given a reference frame x_t and a target frame x_{t+k}:
 The paper writes L_DA and L_R as sums over patches; we take means, so alpha, the learning rate and the loss scale do
 not depend on N (the resolution or patch size) or on the visible ratio.
 
-Its hyper-parameters are :class:`SparkLossConfig`, a plain config kept in :mod:`spark_gym.trainer.config`.
+Its hyper-parameters are :class:`SparkLossConfig`, a plain, torch-free config kept in
+:mod:`spark_gym.trainer.objective_config`.
 """
 
 from __future__ import annotations

@@ -13,7 +13,8 @@
 Views: ``SSLConfig.views="pair"`` (default) takes view 1 from x_t and view 2 from x_{t+k} of the same clip (the
 paper's "pretrained on dynamic scenes, consecutive frames"); ``"frame"`` takes both from x_t. Each view is augmented
 by :func:`~spark_gym.trainer.views.augment` with uniforms the trainer draws per (seed, step), as it draws masks.
-The objectives' hyper-parameters are :class:`SSLConfig`, a plain config kept in :mod:`spark_gym.trainer.config`.
+The objectives' hyper-parameters are :class:`SSLConfig`, a plain, torch-free config kept in
+:mod:`spark_gym.trainer.objective_config`.
 
 ``lightly`` has these losses, but ``lightly.loss`` imports torchvision, which does not import beside the pinned torch
 2.13 here; they are written from the papers' formulas and tested against hand computations.

@@ -10,7 +10,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from spark_gym.trainer import video as video_module
+from spark_gym import video as video_module
 from spark_gym.trainer.data import (
     ArrayClips,
     ClipReadError,
@@ -104,6 +104,19 @@ def test_read_is_frame_accurate(videos: Path, name: str, monkeypatch: pytest.Mon
     source.seek_gap_frames = 10
     monkeypatch.setattr(video_module, "_SKIP_MARGIN_FRAMES", -1000)
     frames = [5, 40, last - 30, last]
+    for image, wanted in zip(source.read(0, frames), frames, strict=True):
+        np.testing.assert_array_equal(image, sequential[wanted])
+
+
+@pytest.mark.timeout(120)
+def test_a_frame_farther_from_its_keyframe_than_the_seek_gap_is_read(videos: Path) -> None:
+    # Keyframes every 11 frames, a gap of 5: after the seek to frame 11 the wanted frame 20 is 9 frames on. Seeking
+    # again there would land on frame 11 forever; the reader decodes forward instead.
+    path = videos / "walk" / "a30.mp4"
+    sequential = decode_all(path)
+    source = VideoFolder(path)
+    source.seek_gap_frames = 5
+    frames = [0, 20, 21, 75, 149]
     for image, wanted in zip(source.read(0, frames), frames, strict=True):
         np.testing.assert_array_equal(image, sequential[wanted])
 

@@ -321,7 +321,9 @@ def test_trainer_imports_only_torch_numpy_and_encoders():
             for name in names:
                 assert name.split(".")[0] in allowed, f"{path.name} imports {name}"
                 if name.startswith("spark_gym."):
-                    assert name.split(".")[1] in ("encoders", "errors", "trainer"), f"{path.name} imports {name}"
+                    assert name.split(".")[1] in ("encoders", "errors", "files", "trainer", "video"), (
+                        f"{path.name} imports {name}"
+                    )
 
 
 def test_cli_dry_run_prints_the_plan(tmp_path, clips):
