@@ -121,3 +121,30 @@ def test_importing_spark_gym_registers_the_ids_whichever_comes_first(order):
     out = fresh(imports_ + "import os\nprint(gym.spec('SparkGym/Metaworld-reach-v0').id, os.environ['MUJOCO_GL'])")
     assert out == "SparkGym/Metaworld-reach-v0 egl"
     assert fresh("import spark_gym, os\nprint(os.environ.get('MUJOCO_GL'))", MUJOCO_GL="osmesa") == "osmesa"
+
+
+def documented_layers() -> dict[str, set[str]]:
+    """The "may import" column of docs/architecture.md's layer table, by layer."""
+    allowed = {}
+    for line in (REPO / "docs" / "architecture.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and cells[0].startswith("`spark_gym"):
+            layer = cells[0].split("`")[1]
+            names = [n.strip("` ") for n in cells[2].split(",") if n.strip("` –")]
+            allowed[layer] = {n if n.startswith("spark_gym") else f"spark_gym.{n}" for n in names}
+    return allowed
+
+
+def test_layers_import_only_what_docs_architecture_allows():
+    allowed = documented_layers()
+    assert {"spark_gym.encoders", "spark_gym.trainer", "spark_gym.wrappers", "spark_gym.bc"} <= set(allowed)
+    known = modules()
+    found: dict[str, set[str]] = {}
+    for name, path in known.items():
+        for target, _ in imports(name, path, known):
+            if target.startswith("spark_gym") and subpackage(target) != subpackage(name):
+                found.setdefault(subpackage(name), set()).add(subpackage(target))
+    undocumented = sorted(set(found) - set(allowed))
+    assert not undocumented, f"layers missing from docs/architecture.md: {undocumented}"
+    extra = {layer: sorted(found[layer] - allowed[layer]) for layer in found if found[layer] - allowed[layer]}
+    assert not extra, f"imports the layer table of docs/architecture.md does not allow: {extra}"

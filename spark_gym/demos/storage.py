@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import json
 import logging
 import os
@@ -41,6 +40,7 @@ import numpy as np
 
 from ..errors import require
 from ..files import publish_file, remove_stale_staging, staging_path
+from .digests import Damaged, digest, episode_digest
 from .records import FORMAT_NAME, FORMAT_VERSION, SIM_STATE_SPEC, DemoMeta, Episode, View, library_versions
 
 LOG = logging.getLogger(__name__)
@@ -74,40 +74,6 @@ def _pixel_path(view: View) -> str:
     return f"pixels/{view[0]}/{int(view[1])}"
 
 
-class _Damaged(ValueError):
-    """An episode whose stored bytes do not match their digest."""
-
-
-def _digest(parts: list[tuple[str, Any]]) -> str:
-    """SHA-256 over named values (arrays by dtype, shape and bytes; scalars by repr; None marked)."""
-    digest = hashlib.sha256()
-    for name, value in parts:
-        digest.update(name.encode())
-        if isinstance(value, np.ndarray):
-            array = np.ascontiguousarray(value)
-            digest.update(f"{array.dtype}{array.shape}".encode())
-            digest.update(array.tobytes())
-        else:
-            digest.update(repr(value).encode())
-    return digest.hexdigest()
-
-
-def _episode_digest(episode: Episode) -> str:
-    """Everything of an episode but its pixels, as stored (the dtypes the file holds)."""
-
-    def cast(value: Any, dtype: Any) -> Any:
-        return None if value is None else np.asarray(value, dtype=dtype)
-
-    return _digest([
-        ("seed", int(episode.seed)), ("length", int(episode.length)), ("terminated", bool(episode.terminated)),
-        ("truncated", bool(episode.truncated)), ("score", None if episode.score is None else float(episode.score)),
-        ("actions", cast(episode.actions, np.float32)), ("rewards", cast(episode.rewards, np.float64)),
-        ("states", cast(episode.states, np.float64)), ("proprio", cast(episode.proprio, np.float32)),
-        ("successes", cast(episode.successes, np.bool_)), ("sim_states", cast(episode.sim_states, np.float64)),
-        ("model_state", cast(episode.model_state, np.float64)),
-    ])  # fmt: skip
-
-
 def _write_episode(group: Any, episode: Episode) -> None:
     T = episode.length
     attrs: dict[str, Any] = {"seed": int(episode.seed), "length": T, "terminated": bool(episode.terminated)}
@@ -118,7 +84,7 @@ def _write_episode(group: Any, episode: Episode) -> None:
     if episode.score is not None:
         attrs["score"] = float(episode.score)
     # Checked on every read: HDF5's checksums do not cover every byte (a damaged link name or heap reads silently).
-    attrs["sha256"] = _episode_digest(episode)
+    attrs["sha256"] = episode_digest(episode)
     group.attrs.update(attrs)
     arrays = {
         "actions": (episode.actions, np.float32, (T, -1)),
@@ -155,7 +121,7 @@ def write_pixels(group: Any, view: View, frames: np.ndarray, render_quality: str
         del group[path]
     dataset = group.create_dataset(path, data=frames, chunks=(1, size, size, 3), compression="gzip", compression_opts=4,
                                    fletcher32=True)  # fmt: skip
-    dataset.attrs["sha256"] = _digest([("pixels", frames)])
+    dataset.attrs["sha256"] = digest([("pixels", frames)])
     views = {tuple(v) for v in json.loads(group.attrs.get("views", "[]"))} | {(view[0], size)}
     group.attrs["views"] = json.dumps(sorted(views))  # what the group must list when read (a lost link is damage)
     if render_quality is not None:
@@ -364,7 +330,7 @@ class DemoFile:
         try:
             return self._read_episode(index, pixels)
         # h5py's checksum failures surface as OSError, KeyError or RuntimeError; a damaged structure as the others.
-        except (OSError, KeyError, RuntimeError, TypeError, _Damaged) as exc:
+        except (OSError, KeyError, RuntimeError, TypeError, Damaged) as exc:
             raise ValueError(
                 f"{str(self.path)!r}: episode {index} is damaged ({exc}); the file was truncated or changed on disk. "
                 "Collect the demos again (spark-gym demos collect ... --overwrite) or restore the file"
@@ -392,11 +358,11 @@ class DemoFile:
             truncated=bool(attrs["truncated"]),
             score=float(attrs["score"]) if "score" in attrs else None,
         )
-        if "sha256" in attrs and _episode_digest(episode) != attrs["sha256"]:  # files before digests have none
-            raise _Damaged("its arrays do not match their SHA-256")
+        if "sha256" in attrs and episode_digest(episode) != attrs["sha256"]:  # files before digests have none
+            raise Damaged("its arrays do not match their SHA-256")
         listed = sorted((c, int(s)) for c, sizes in group.get("pixels", {}).items() for s in sizes)
         if "views" in attrs and listed != sorted(tuple(v) for v in json.loads(attrs["views"])):
-            raise _Damaged(f"it lists the views {listed}, not the {attrs['views']} it was written with")
+            raise Damaged(f"it lists the views {listed}, not the {attrs['views']} it was written with")
         if pixels is True:
             wanted = listed
         elif pixels is False:
@@ -412,8 +378,8 @@ class DemoFile:
                     f"--camera {view[0]} --size {view[1]}"
                 )
             frames = group[path][()]
-            if "sha256" in group[path].attrs and _digest([("pixels", frames)]) != group[path].attrs["sha256"]:
-                raise _Damaged(f"the {view} frames do not match their SHA-256")
+            if "sha256" in group[path].attrs and digest([("pixels", frames)]) != group[path].attrs["sha256"]:
+                raise Damaged(f"the {view} frames do not match their SHA-256")
             episode.pixels[(view[0], int(view[1]))] = frames
         return episode
 
