@@ -21,3 +21,35 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if "gpu" in item.keywords and not has_cuda:
             item.add_marker(skip_gpu)
+
+
+@pytest.fixture
+def run_docstring_example():
+    """Run the docstring example of ``module.name`` as a doctest (ELLIPSIS, NORMALIZE_WHITESPACE) and fail with its
+    report. Globals: the module's, plus gym, np, torch, load_encoder, SparkLossConfig, SSLConfig and two frame
+    batches x_t, x_tk (float (2, 3, 32, 32) in [0, 1]) that the trainer's examples take."""
+    import doctest
+    import importlib
+    import io
+
+    def run(module: str, name: str) -> None:
+        import gymnasium as gym
+        import numpy as np
+        import torch
+
+        import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids)
+        from spark_gym.encoders import load_encoder
+        from spark_gym.trainer import SparkLossConfig
+        from spark_gym.trainer.ssl import SSLConfig
+
+        extra = dict(gym=gym, np=np, torch=torch, load_encoder=load_encoder, SparkLossConfig=SparkLossConfig,
+                     SSLConfig=SSLConfig, x_t=torch.rand(2, 3, 32, 32), x_tk=torch.rand(2, 3, 32, 32))  # fmt: skip
+        found = {t.name: t for t in doctest.DocTestFinder().find(importlib.import_module(module), extraglobs=extra)}
+        test = found[f"{module}.{name}"] if name else found[module]
+        assert test.examples, f"{module}.{name} has no example"
+        report = io.StringIO()
+        runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+        runner.run(test, out=report.write)
+        assert runner.failures == 0, report.getvalue()
+
+    return run

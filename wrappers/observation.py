@@ -40,6 +40,7 @@ class SparkObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         >>> obs, info = env.reset(seed=0)
         >>> obs.shape
         (192,)
+        >>> env.close()
     """
 
     def __init__(

@@ -26,12 +26,13 @@ class SparkVectorObservationWrapper(gym.vector.VectorWrapper, gym.utils.RecordCo
         sub-envs observe pixels (an image Box or a Dict with one).
 
     Example:
-        >>> envs = gym.make_vec("InvertedPendulum-v5", num_envs=4, render_mode="rgb_array",
-        ...                     wrappers=[gym.wrappers.AddRenderObservation])
+        >>> envs = gym.make_vec("InvertedPendulum-v5", num_envs=4, render_mode="rgb_array", width=64, height=64,
+        ...                     wrappers=[lambda env: gym.wrappers.AddRenderObservation(env, render_only=False)])
         >>> envs = SparkVectorObservationWrapper(envs, encoder="vit-tiny-random", proprio_key="state")
         >>> obs, info = envs.reset(seed=0)
         >>> obs.shape
         (4, 196)
+        >>> envs.close()
     """
 
     def __init__(

@@ -59,7 +59,7 @@ class SparkFeaturesExtractor(BaseFeaturesExtractor):
         >>> env = make_vec_env("SparkGym/DMC-reacher-easy-v0", env_kwargs=dict(image_size=32))
         >>> kwargs = dict(features_extractor_class=SparkFeaturesExtractor,
         ...               features_extractor_kwargs=dict(encoder="vit-micro-random", trainable=True))
-        >>> SAC("MultiInputPolicy", env, policy_kwargs=kwargs, buffer_size=1000, learning_starts=16).learn(64)
+        >>> _ = SAC("MultiInputPolicy", env, policy_kwargs=kwargs, buffer_size=1000, learning_starts=16).learn(64)
     """
 
     def __init__(

@@ -64,7 +64,7 @@ class SparkVecEnvWrapper(VecEnvWrapper):
         >>> env = SparkVecEnvWrapper(venv, encoder="vit-tiny-random", frame_stack=3, fusion="flare")
         >>> env.reset().shape
         (2, 576)
-        >>> PPO("MlpPolicy", env, n_steps=32, batch_size=32).learn(64)
+        >>> _ = PPO("MlpPolicy", env, n_steps=32, batch_size=32).learn(64)
     """
 
     def __init__(

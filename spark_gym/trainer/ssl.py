@@ -231,6 +231,7 @@ class MoCoV3Model(_SelfSupervised):
 
     Example:
         >>> model = MoCoV3Model(load_encoder("vit-micro-random"), SparkLossConfig())
+        >>> optimizer = torch.optim.AdamW(model.trainable_parameters(), lr=1e-4)
         >>> model(x_t, x_tk).loss.backward(); optimizer.step(); model.after_step(1, 1000)
     """
 
@@ -288,8 +289,9 @@ class DINOModel(_SelfSupervised):
 
     Example:
         >>> model = DINOModel(load_encoder("vit-micro-random"), SparkLossConfig(), SSLConfig(local_crops=2))
+        >>> optimizer = torch.optim.AdamW(model.trainable_parameters(), lr=1e-4)
         >>> model(x_t, x_tk).loss.backward(); optimizer.step(); model.after_step(1, 1000)
-        >>> model.result_encoder()      # the teacher
+        >>> teacher = model.result_encoder()      # the teacher, the encoder a run saves
     """
 
     name = "dino"
