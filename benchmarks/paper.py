@@ -32,7 +32,7 @@ import tyro
 from results_io import link_inputs
 
 from spark_gym.study import PostTraining, StudyConfig, run_study
-from spark_gym.study.tables import bar_plot, results_markdown
+from spark_gym.study.tables import bar_plot, print_tables, results_markdown, tables_title
 
 RESULTS = Path(__file__).parent / "results"
 METAWORLD = tuple(
@@ -145,16 +145,23 @@ def main(args: Args) -> list[dict]:
                                             epochs=None if args.post_steps else cfg.post.epochs))  # fmt: skip
         if args.profile == "paper" and not cfg.post.data:
             raise SystemExit("the paper profile post-trains on Kinetics-400: pass --post-data <video folder>")
-        records.append(run_study(cfg))
+        records.append(study(cfg))
     for encoder in args.scratch:
         cfg = replace(profile_config(args.profile, encoder, out_dir / "scratch"), conditions=("baseline",))
         # The same demo files as the main encoders' rows (the first one's), not a second draw.
         main_study = profile_config(args.profile, (args.encoders or PROFILE_ENCODERS[args.profile])[0], out_dir)
         link_inputs(Path(main_study.out_dir), Path(cfg.out_dir), folders=("demos",))
-        records.append(run_study(replace(cfg, tasks=args.tasks or cfg.tasks, seeds=args.seeds or cfg.seeds)))
+        records.append(study(replace(cfg, tasks=args.tasks or cfg.tasks, seeds=args.seeds or cfg.seeds)))
     if args.publish:
         publish(args.profile, records)
     return records
+
+
+def study(cfg: StudyConfig) -> dict:
+    """Run one study and print its tables."""
+    record = run_study(cfg)
+    print_tables(record, title=tables_title(record))
+    return record
 
 
 def publish(profile: str, records: list[dict]) -> None:
@@ -210,4 +217,7 @@ def summary_markdown(records: list[dict]) -> str:
 
 
 if __name__ == "__main__":
+    from spark_gym.errors import show_status_lines
+
+    show_status_lines()
     main(tyro.cli(Args))

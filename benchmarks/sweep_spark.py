@@ -24,6 +24,7 @@ from results_io import link_inputs
 
 from spark_gym.study import PostTraining, StudyConfig, run_study
 from spark_gym.study.stats import suite_intervals
+from spark_gym.study.tables import print_tables, tables_title
 
 RESULTS = Path(__file__).parent / "results"
 KNOBS = ("alpha", "lr", "trainable", "steps", "visible_ratio")
@@ -92,16 +93,23 @@ def base_config(args: Args, out: Path) -> StudyConfig:
     )  # fmt: skip
 
 
+def study(cfg: StudyConfig) -> dict:
+    """Run one study and print its tables."""
+    record = run_study(cfg)
+    print_tables(record, title=tables_title(record))
+    return record
+
+
 def main(args: Args) -> dict:
     root = Path(args.out_dir)
     base = base_config(args, root / "baseline")
-    baseline = run_study(base)
+    baseline = study(base)
     rows = []
     for setting in settings(args):
         folder = root / name(setting)
         link_inputs(root / "baseline", folder)
         post = replace(base.post, **setting)
-        record = run_study(replace(base, conditions=("spark",), post=post, out_dir=str(folder)))
+        record = study(replace(base, conditions=("spark",), post=post, out_dir=str(folder)))
         runs = baseline["runs"] + record["runs"]
         stats = suite_intervals(runs)
         probe = [p["r2"] for p in record["probe"]]
@@ -148,4 +156,7 @@ def publish(summary: dict) -> None:
 
 
 if __name__ == "__main__":
+    from spark_gym.errors import show_status_lines
+
+    show_status_lines()
     main(tyro.cli(Args))

@@ -52,3 +52,12 @@ def one_line_errors(command: str, also: tuple[type[BaseException], ...] = ()) ->
         if os.environ.get(DEBUG_ENV) == "1":
             raise
         raise SystemExit(f"{command}: error: {exc}") from exc
+
+
+def show_status_lines() -> None:
+    """For command-line entry points: spark-gym's INFO log lines (a study's "demos ...", "wrote ...") on stderr, as
+    bare messages; other libraries' INFO lines stay hidden. Library functions log; only commands call this."""
+    import logging
+
+    logging.basicConfig(format="%(message)s")
+    logging.getLogger("spark_gym").setLevel(logging.INFO)

@@ -4,18 +4,21 @@ A registered pixel task (Meta-World assembly, CortexBench's camera) renders fram
 random-weight ViT-Ti/16 turns them into compact features (single env and a batched vector env), and
 the run prints a table and writes ``summary.json`` and ``features.npz``. The features come from
 random weights: they show the plumbing and its speed, not what a pretrained or SPARK-trained
-encoder would give.
+encoder would give. ``measure_features`` returns the summary and prints nothing; ``run`` (the command) prints.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+LOG = logging.getLogger(__name__)
 
 
 @dataclass
@@ -59,14 +62,25 @@ def _rollout(env: Any, steps: int, seed: int) -> tuple[np.ndarray, float]:
 
 
 def run(cfg: FeaturesConfig) -> dict[str, Any]:
-    """Run it and return its summary (also written to ``out_dir/summary.json``)."""
-    import gymnasium as gym
+    """The ``spark-gym features`` command: :func:`measure_features` with its status lines shown, then its table
+    printed. Returns the summary."""
     from rich.console import Console
-    from rich.table import Table
+
+    from spark_gym.errors import show_status_lines
+
+    show_status_lines()
+    summary = measure_features(cfg)
+    Console(width=max(Console().width, 130)).print(features_table(summary["runs"]))
+    return summary
+
+
+def measure_features(cfg: FeaturesConfig) -> dict[str, Any]:
+    """Roll out a single env and a vector env through the observation wrappers; return the summary (also written
+    to ``out_dir/summary.json``, the observations to ``features.npz``). Logs what it wraps and writes."""
+    import gymnasium as gym
 
     from .wrappers import SparkObservationWrapper, SparkVectorObservationWrapper
 
-    console = Console(width=max(Console().width, 130))
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     options = dict(encoder=cfg.encoder, frame_stack=cfg.frame_stack, fusion=cfg.fusion, dtype=cfg.dtype)
@@ -75,10 +89,8 @@ def run(cfg: FeaturesConfig) -> dict[str, Any]:
 
     env = SparkObservationWrapper(gym.make(cfg.env_id, image_size=cfg.image_size), **options)
     try:
-        console.print(
-            f"[bold]{cfg.env_id}[/] -> [bold]{cfg.encoder}[/] ({env.encoder.embed_dim}-d CLS, "
-            f"{cfg.frame_stack} frames, {cfg.fusion}); observation space {env.observation_space}"
-        )
+        LOG.info("%s -> %s (%d-d CLS, %d frames, %s); observation space %s", cfg.env_id, cfg.encoder,
+                 env.encoder.embed_dim, cfg.frame_stack, cfg.fusion, env.observation_space)  # fmt: skip
         feats, seconds = _rollout(env, cfg.steps, cfg.seed)
     finally:
         env.close()
@@ -95,6 +107,17 @@ def run(cfg: FeaturesConfig) -> dict[str, Any]:
         arrays["vector"] = feats
         rows.append(_row(f"vector x{cfg.num_envs}", cfg.num_envs, feats, cfg.steps, seconds))
 
+    summary = {"config": asdict(cfg), "runs": rows}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    np.savez_compressed(out / "features.npz", **arrays)
+    LOG.info("wrote %s and %s", out / "summary.json", out / "features.npz")
+    return summary
+
+
+def features_table(rows: list[dict[str, Any]]) -> Any:
+    """A rich table of the summary's ``runs``: observation shape, env steps/s, feature statistics."""
+    from rich.table import Table
+
     table = Table(title="spark-gym features (random-weight encoder: plumbing and speed, not quality)")
     for column in ("run", "obs shape", "env steps/s", "feature mean", "feature std", "last obs, 5 values"):
         table.add_column(column)
@@ -107,12 +130,7 @@ def run(cfg: FeaturesConfig) -> dict[str, Any]:
             f"{row['feature_std']:.3f}",
             " ".join(f"{v:+.2f}" for v in row["last_values"]),
         )
-    console.print(table)
-    summary = {"config": asdict(cfg), "runs": rows}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    np.savez_compressed(out / "features.npz", **arrays)
-    console.print(f"wrote {out / 'summary.json'} and {out / 'features.npz'}")
-    return summary
+    return table
 
 
 def _row(name: str, num_envs: int, feats: np.ndarray, steps: int, seconds: float) -> dict[str, Any]:

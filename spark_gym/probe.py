@@ -219,11 +219,8 @@ def probe_demos(
     return results
 
 
-def print_probe_table(
-    results: Sequence[ProbeResult], title: str = "representation probe (ridge R^2, held-out)"
-) -> None:
+def probe_table(results: Sequence[ProbeResult], title: str = "representation probe (ridge R^2, held-out)") -> Any:
     """A rich table: task, encoder, R^2, alpha, frames."""
-    from rich.console import Console
     from rich.table import Table
 
     table = Table(title=title)
@@ -231,4 +228,14 @@ def print_probe_table(
         table.add_column(column, justify="right" if column != "encoder" else "left")
     for r in results:
         table.add_row(r.env_id or "", r.encoder, f"{r.r2:.3f}", f"{r.alpha:g}", f"{r.train_frames} / {r.test_frames}")
-    Console(width=max(Console().width, 120)).print(table)
+    return table
+
+
+def print_probe_table(
+    results: Sequence[ProbeResult], title: str = "representation probe (ridge R^2, held-out)"
+) -> None:
+    """Print :func:`probe_table` to the terminal, at least 120 columns wide; for command lines (``spark-gym
+    probe``)."""
+    from rich.console import Console
+
+    Console(width=max(Console().width, 120)).print(probe_table(results, title))

@@ -15,7 +15,10 @@ a small foundation model of this simulated world, not CLIP or DINOv2: nothing ca
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .study import StudyConfig
 
 
 @dataclass
@@ -51,12 +54,17 @@ class QuickstartConfig:
 
 
 def run(cfg: QuickstartConfig) -> dict[str, Any]:
-    """Run the quickstart and return the study record (also in ``out_dir/results.json``)."""
+    """The ``spark-gym quickstart`` command: a banner, the study with its status lines shown, then its tables.
+    Returns the study record (also in ``out_dir/results.json``)."""
     from rich.console import Console
     from rich.panel import Panel
 
-    from .study import PostTraining, StudyConfig, run_study
+    from spark_gym.errors import show_status_lines
 
+    from .study import run_study
+    from .study.tables import print_tables, tables_title
+
+    show_status_lines()
     Console().print(
         Panel(
             f"encoder [bold]{cfg.encoder}[/] {describe_encoder(cfg.encoder)} on [bold]{cfg.task}[/], BC seeds "
@@ -65,7 +73,16 @@ def run(cfg: QuickstartConfig) -> dict[str, Any]:
             title="spark-gym quickstart: baseline vs SPARK",
         )
     )
-    study = StudyConfig(
+    record = run_study(study_config(cfg))
+    print_tables(record, title=tables_title(record))
+    return record
+
+
+def study_config(cfg: QuickstartConfig) -> StudyConfig:
+    """The ``StudyConfig`` the quickstart runs: baseline vs SPARK on ``cfg.task``."""
+    from .study import PostTraining, StudyConfig
+
+    return StudyConfig(
         tasks=(cfg.task,),
         encoder=cfg.encoder,
         conditions=("baseline", "spark"),
@@ -82,7 +99,6 @@ def run(cfg: QuickstartConfig) -> dict[str, Any]:
         threads=cfg.threads,
         out_dir=cfg.out_dir,
     )
-    return run_study(study)
 
 
 def describe_encoder(spec: str) -> str:

@@ -44,9 +44,11 @@ class BCCommand:
 
 
 def run(cmd: BCCommand) -> None:
+    """Run the command and print its results table."""
     from spark_gym.demos.storage import read_meta
 
     from .protocols import default_preset, preset
+    from .report import print_table
     from .run import run_bc
 
     suite = read_meta(cmd.demos).suite
@@ -66,7 +68,7 @@ def run(cmd: BCCommand) -> None:
         changes.update(epochs=cmd.epochs, steps=None)
     if cmd.steps is not None:
         changes.update(steps=cmd.steps, epochs=None)
-    run_bc(
+    result = run_bc(
         cmd.demos,
         protocol.replace(**changes),
         encoder=None if cmd.oracle else cmd.encoder,
@@ -77,14 +79,19 @@ def run(cmd: BCCommand) -> None:
         cache_dir=cmd.cache_dir,
         progress=cmd.progress,
     )
+    print_table([result])
 
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of ``spark-gym bc``; bad input exits with a one-line error (status 1), no traceback."""
+
     import tyro
 
     from spark_gym.errors import one_line_errors
 
     command = tyro.cli(BCCommand, args=sys.argv[1:] if argv is None else argv, prog="spark-gym bc")
+    from spark_gym.errors import show_status_lines
+
+    show_status_lines()
     with one_line_errors("spark-gym bc"):
         run(command)

@@ -12,9 +12,9 @@ def _percent(value: float, metric: str) -> str:
     return f"{value:.3f}" if metric == "score" else f"{100 * value:.1f}"
 
 
-def print_table(results: list[Any], title: str = "behaviour cloning") -> None:
-    """One row per (env, encoder): best and final over training, mean +- std over seeds (success in %)."""
-    from rich.console import Console
+def format_table(results: list[Any], title: str = "behaviour cloning") -> Any:
+    """A rich table, one row per (env, encoder): best and final over training, mean +- std over seeds (success
+    in %)."""
     from rich.table import Table
 
     table = Table(title=title)
@@ -30,7 +30,25 @@ def print_table(results: list[Any], title: str = "behaviour cloning") -> None:
             str(len(r.seeds)),
             str(r.train_samples),
         )
-    Console(width=160).print(table)
+    return table
+
+
+def result_line(result: Any) -> str:
+    """One result in a line (a status line for logs): env, encoder, best and final mean +- std over seeds."""
+    r = result
+    return (
+        f"{r.env_id}, {r.encoder}: {r.metric} best {_percent(r.best_mean, r.metric)} ± {_percent(r.best_std, r.metric)}"
+        f", final {_percent(r.final_mean, r.metric)} ± {_percent(r.final_std, r.metric)} ({len(r.seeds)} seeds, "
+        f"{r.train_samples} samples)"
+    )
+
+
+def print_table(results: list[Any], title: str = "behaviour cloning") -> None:
+    """Print :func:`format_table` to the terminal; for command lines (``run_bc`` returns its result and prints
+    nothing)."""
+    from rich.console import Console
+
+    Console(width=160).print(format_table(results, title))
 
 
 def plot_curves(results: list[Any], path: str | Path) -> Path | None:

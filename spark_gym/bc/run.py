@@ -4,6 +4,7 @@ evaluations during training -> best and final scores per seed, their mean and st
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import time
@@ -19,6 +20,8 @@ from .dataset import cached_features, training_arrays
 from .evaluate import EvalResult, evaluate_agent
 from .policy import BCPolicy
 from .protocols import BCProtocol
+
+LOG = logging.getLogger(__name__)
 
 
 @dataclass
@@ -202,6 +205,9 @@ def run_bc(
 ) -> BCResult:
     """Behaviour cloning on frozen features (or the oracle state) with online evaluation, per ``protocol``.
 
+    Returns the result and prints nothing (``spark-gym bc`` prints its table, ``report.print_table``); logs it in
+    a line (info level); writes ``results.json``, ``curves.png`` and the agents to ``out_dir``.
+
     Args:
         demos: a demo file (``spark-gym demos collect``).
         protocol: see :mod:`spark_gym.bc.protocols` (``preset(...)``, then ``.replace(...)``).
@@ -215,19 +221,11 @@ def run_bc(
     """
     from spark_gym.demos.storage import read_meta
 
-    from .report import plot_curves, print_table
+    from .report import plot_curves, result_line
 
     started = time.perf_counter()
-    meta = read_meta(demos)
-    env_id = env_id or meta.env_id
-    loaded = None
-    if encoder is not None:
-        from spark_gym.encoders import SparkEncoder, load_encoder
-
-        loaded = encoder if isinstance(encoder, SparkEncoder) else load_encoder(encoder, device=device)
-        if protocol.centre_crop is not None:
-            # One encoder, so the cached demo features and the online evaluation see the same crop.
-            loaded = loaded.with_centre_crop(protocol.centre_crop)
+    env_id = env_id or read_meta(demos).env_id
+    loaded = _load_encoder(encoder, protocol, device)
     x, y, env_kwargs, feature_info = load_training_data(demos, protocol, encoder=loaded, env_id=env_id,
                                                         cache_dir=cache_dir)  # fmt: skip
     template = BCAgent.create(
@@ -236,23 +234,8 @@ def run_bc(
         action_space=_action_space(env_id, env_kwargs), protocol=asdict(protocol),
         centre_crop=None if loaded is None else protocol.centre_crop,
     )  # fmt: skip
-
-    def evaluate_at(policy: BCPolicy) -> EvalResult:
-        agent = BCAgent(policy, template.config, loaded)
-        return evaluate_agent(agent, episodes=protocol.eval_episodes, num_envs=num_envs, horizon=protocol.horizon)
-
-    total, _ = _eval_points(protocol)
-    bar = _bar(progress, total * len(protocol.seeds), env_id)
     out = Path(out_dir)
-    seeds, agents = [], []
-    try:
-        for seed in protocol.seeds:
-            result, policy = train_seed(x, y, protocol, seed, evaluate_at, bar.update if bar else None)
-            seeds.append(result)
-            agents.append(str(BCAgent(policy, template.config, loaded).save(out / "agents" / f"seed-{seed}")))
-    finally:
-        if bar is not None:
-            bar.close()
+    seeds, agents = _train_seeds(x, y, protocol, template, out, num_envs=num_envs, progress=progress)
     best, final = [s.best for s in seeds], [s.final for s in seeds]
     result = BCResult(
         env_id=env_id,
@@ -272,8 +255,49 @@ def run_bc(
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(result.to_dict(), indent=1))
     plot_curves([result], out / "curves.png")
-    print_table([result])
+    LOG.info("behaviour cloning %s", result_line(result))
     return result
+
+
+def _load_encoder(encoder: str | Any | None, protocol: BCProtocol, device: str) -> Any:
+    """The ``SparkEncoder`` BC runs on, with the protocol's centre crop; ``None`` for the oracle state."""
+    if encoder is None:
+        return None
+    from spark_gym.encoders import SparkEncoder, load_encoder
+
+    loaded = encoder if isinstance(encoder, SparkEncoder) else load_encoder(encoder, device=device)
+    if protocol.centre_crop is not None:
+        # One encoder, so the cached demo features and the online evaluation see the same crop.
+        loaded = loaded.with_centre_crop(protocol.centre_crop)
+    return loaded
+
+
+def _train_seeds(
+    x: np.ndarray, y: np.ndarray, protocol: BCProtocol, template: BCAgent, out: Path, *, num_envs: int, progress: bool
+) -> tuple[list[SeedResult], list[str]]:
+    """Train and evaluate a policy per seed of ``protocol``; save each final agent under ``out/agents/seed-<s>``.
+
+    Returns:
+        (per-seed results, the saved agents' directories).
+    """
+    encoder = template.encoder
+
+    def evaluate_at(policy: BCPolicy) -> EvalResult:
+        agent = BCAgent(policy, template.config, encoder)
+        return evaluate_agent(agent, episodes=protocol.eval_episodes, num_envs=num_envs, horizon=protocol.horizon)
+
+    total, _ = _eval_points(protocol)
+    bar = _bar(progress, total * len(protocol.seeds), template.config.env_id)
+    seeds, agents = [], []
+    try:
+        for seed in protocol.seeds:
+            result, policy = train_seed(x, y, protocol, seed, evaluate_at, bar.update if bar else None)
+            seeds.append(result)
+            agents.append(str(BCAgent(policy, template.config, encoder).save(out / "agents" / f"seed-{seed}")))
+    finally:
+        if bar is not None:
+            bar.close()
+    return seeds, agents
 
 
 def _action_space(env_id: str, env_kwargs: dict[str, Any]) -> Any:

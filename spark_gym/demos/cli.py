@@ -142,8 +142,12 @@ def info(demos: str) -> None:
 
 def main(argv: list[str]) -> None:
     """Entry point of ``spark-gym demos``; bad input exits with a one-line error (status 1), no traceback."""
+
+    from spark_gym.errors import show_status_lines
+
     from ..errors import one_line_errors
 
+    show_status_lines()
     with one_line_errors("spark-gym demos", also=(RuntimeError,)):
         run(argv)
 
@@ -166,55 +170,80 @@ def run(argv: list[str]) -> None:
         description="Expert demonstrations: collect, re-render from stored states, inspect, Minari/LeRobot interop.",
     )
     if isinstance(command, CollectCommand):
-        from .collect import collect_demos
-
-        path = collect_demos(
-            command.env,
-            episodes=command.episodes,
-            out=command.out,
-            seed=command.seed,
-            noise=command.noise,
-            image_size=command.image_size,
-            camera=command.camera,
-            pixels=command.pixels,
-            workers=command.workers,
-            max_attempts=command.max_attempts,
-            overwrite=command.overwrite,
-            progress=True,
-        )
-        print(f"wrote {path}")
+        run_collect(command)
     elif isinstance(command, RenderCommand):
-        from .render import demo_paths, render_demos
-
-        paths = demo_paths(command.demos)
-        if command.out is not None and len(paths) > 1:
-            raise ValueError(f"out={command.out!r} needs a single demo file; demos={command.demos!r} has {len(paths)}")
-        for path in paths:
-            written = render_demos(
-                path, camera=command.camera, size=command.size, out=command.out, workers=command.workers, progress=True
-            )
-            print(f"wrote {written}")
+        run_render(command)
     elif isinstance(command, InfoCommand):
         info(command.demos)
     elif isinstance(command, ExportMinariCommand):
-        from .minari_io import export_minari
-
-        view = None
-        if command.camera is not None or command.size is not None:
-            from .storage import read_meta
-
-            meta = read_meta(command.demos)
-            view = (command.camera or meta.env_kwargs["camera"], command.size or int(meta.env_kwargs["image_size"]))
-        folder = export_minari(command.demos, command.dataset_id, view=view, root=command.root, author=command.author)
-        print(f"wrote {folder}")
+        run_export_minari(command)
     elif isinstance(command, ImportLeRobotCommand):
-        from .lerobot_io import import_lerobot
-
-        cameras = None if command.cameras is None else list(command.cameras)
-        path = import_lerobot(command.dataset, command.out, cameras=cameras, size=command.size, env_id=command.env_id,
-                              overwrite=command.overwrite)  # fmt: skip
-        print(f"wrote {path}")
+        run_import_lerobot(command)
     else:
-        from .minari_io import import_minari
+        run_import_minari(command)
 
-        print(f"wrote {import_minari(command.dataset, command.out, root=command.root, overwrite=command.overwrite)}")
+
+def run_collect(command: CollectCommand) -> None:
+    """``spark-gym demos collect``: one demo file, with a progress bar; prints its path."""
+    from .collect import collect_demos
+
+    path = collect_demos(
+        command.env,
+        episodes=command.episodes,
+        out=command.out,
+        seed=command.seed,
+        noise=command.noise,
+        image_size=command.image_size,
+        camera=command.camera,
+        pixels=command.pixels,
+        workers=command.workers,
+        max_attempts=command.max_attempts,
+        overwrite=command.overwrite,
+        progress=True,
+    )
+    print(f"wrote {path}")
+
+
+def run_render(command: RenderCommand) -> None:
+    """``spark-gym demos render``: each demo file's view, with a progress bar; prints each path written."""
+    from .render import demo_paths, render_demos
+
+    paths = demo_paths(command.demos)
+    if command.out is not None and len(paths) > 1:
+        raise ValueError(f"out={command.out!r} needs a single demo file; demos={command.demos!r} has {len(paths)}")
+    for path in paths:
+        written = render_demos(
+            path, camera=command.camera, size=command.size, out=command.out, workers=command.workers, progress=True
+        )
+        print(f"wrote {written}")
+
+
+def run_export_minari(command: ExportMinariCommand) -> None:
+    """``spark-gym demos export-minari``; prints the dataset folder."""
+    from .minari_io import export_minari
+
+    view = None
+    if command.camera is not None or command.size is not None:
+        from .storage import read_meta
+
+        meta = read_meta(command.demos)
+        view = (command.camera or meta.env_kwargs["camera"], command.size or int(meta.env_kwargs["image_size"]))
+    folder = export_minari(command.demos, command.dataset_id, view=view, root=command.root, author=command.author)
+    print(f"wrote {folder}")
+
+
+def run_import_lerobot(command: ImportLeRobotCommand) -> None:
+    """``spark-gym demos import-lerobot``; prints the demo file's path."""
+    from .lerobot_io import import_lerobot
+
+    cameras = None if command.cameras is None else list(command.cameras)
+    path = import_lerobot(command.dataset, command.out, cameras=cameras, size=command.size, env_id=command.env_id,
+                          overwrite=command.overwrite)  # fmt: skip
+    print(f"wrote {path}")
+
+
+def run_import_minari(command: ImportMinariCommand) -> None:
+    """``spark-gym demos import-minari``; prints the demo file's path."""
+    from .minari_io import import_minari
+
+    print(f"wrote {import_minari(command.dataset, command.out, root=command.root, overwrite=command.overwrite)}")

@@ -201,8 +201,6 @@ def collect_demos(
         ValueError: bad arguments (unknown env id, episodes <= 0, unwritable output, unknown camera...).
         RuntimeError: the expert succeeds too rarely to reach ``episodes`` within ``max_attempts``.
     """
-    import gymnasium as gym
-
     env_id = resolve_env_id(env)
     episodes = check_positive_int(episodes, "episodes", "demos to keep, e.g. 25")
     workers = check_workers(workers)
@@ -216,36 +214,15 @@ def collect_demos(
     kwargs: dict[str, Any] = {"image_size": image_size, "render_quality": render_quality}
     if camera is not None:
         kwargs["camera"] = camera
-    # Built here first so bad kwargs, a missing suite or a task without an expert fail before any worker starts.
-    from .experts import make_expert
-
-    probe = gym.make(env_id, **kwargs)
-    try:
-        expert_name = type(make_expert(probe.unwrapped, noise=noise)).__name__
-        kwargs["camera"] = probe.unwrapped.camera_name
-        suite = probe.unwrapped.suite
-    finally:
-        probe.close()
+    expert_name, kwargs["camera"], suite = _check_task(env_id, kwargs, noise)
     has_success = suite != "DeepMind Control"
     seeds = (int(seed) + i for i in range(max_attempts))
     results = ordered_map(
         _run_attempt, seeds, workers=workers, initializer=_init_worker, initargs=(env_id, kwargs, noise, pixels)
     )
-    tried = kept = 0
-    with DemoWriter(path, overwrite=overwrite) as writer, _Progress(progress, env_id, episodes) as bar:
-        try:
-            for episode in results:
-                tried += 1
-                if not has_success or episode.success:
-                    writer.add(episode)
-                    kept += 1
-                bar(kept, tried)
-                if kept == episodes:
-                    break
-                if has_success and kept == 0 and tried >= HOPELESS_AFTER:
-                    break
-        finally:
-            results.close()
+    with DemoWriter(path, overwrite=overwrite) as writer:
+        kept, tried = _keep_demos(results, writer, episodes, has_success=has_success, progress=progress,
+                                  env_id=env_id)  # fmt: skip
         if kept < episodes:
             raise RuntimeError(
                 f"{expert_name} on {env_id} succeeded in {kept} of {tried} episodes ({kept / tried:.0%}), short of "
@@ -267,29 +244,46 @@ def collect_demos(
         return writer.close(meta)
 
 
-class _Progress:
-    """A rich progress bar of demos kept (and episodes tried), or nothing."""
+def _check_task(env_id: str, env_kwargs: dict[str, Any], noise: float) -> tuple[str, str, str]:
+    """(expert class name, the env's camera, its suite), from one env made here: bad kwargs, a missing suite or a
+    task without an expert fail before any worker starts."""
+    import gymnasium as gym
 
-    def __init__(self, enabled: bool, env_id: str, total: int) -> None:
-        self.enabled, self.env_id, self.total = enabled, env_id, total
+    from .experts import make_expert
 
-    def __enter__(self) -> Any:
-        if not self.enabled:
-            return lambda kept, tried: None
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    probe = gym.make(env_id, **env_kwargs)
+    try:
+        expert_name = type(make_expert(probe.unwrapped, noise=noise)).__name__
+        return expert_name, probe.unwrapped.camera_name, probe.unwrapped.suite
+    finally:
+        probe.close()
 
-        self._bar = Progress(
-            TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[tried]}"),
-            TimeElapsedColumn(),
-        )  # fmt: skip
-        self._bar.__enter__()
-        task = self._bar.add_task(f"demos {self.env_id}", total=self.total, tried="")
 
-        def update(kept: int, tried: int) -> None:
-            self._bar.update(task, completed=kept, tried=f"tried {tried}")
+def _keep_demos(
+    results: Any, writer: DemoWriter, episodes: int, *, has_success: bool, progress: bool, env_id: str
+) -> tuple[int, int]:
+    """Add attempts in order (successful ones only, where the task has success) until ``episodes`` are kept, the
+    attempts run out, or the first ``HOPELESS_AFTER`` all failed; close ``results``.
 
-        return update
+    Returns:
+        (episodes kept, attempts tried).
+    """
+    from tqdm import tqdm
 
-    def __exit__(self, *exc: Any) -> None:
-        if self.enabled:
-            self._bar.__exit__(*exc)
+    tried = kept = 0
+    with tqdm(total=episodes, desc=f"demos {env_id}", unit="demo", dynamic_ncols=True, disable=not progress) as bar:
+        try:
+            for episode in results:
+                tried += 1
+                if not has_success or episode.success:
+                    writer.add(episode)
+                    kept += 1
+                bar.set_postfix_str(f"tried {tried}", refresh=False)
+                bar.update(kept - bar.n)
+                if kept == episodes:
+                    break
+                if has_success and kept == 0 and tried >= HOPELESS_AFTER:
+                    break
+        finally:
+            results.close()
+    return kept, tried

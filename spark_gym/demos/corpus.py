@@ -31,7 +31,7 @@ from .parallel import check_workers, on_release, ordered_map
 
 __all__ = ["CorpusConfig", "build_corpus", "corpus_tasks"]
 
-log = logging.getLogger(__name__)
+LOG = logging.getLogger(__name__)
 
 CLIP_FPS = 30.0
 """One env step is one frame, as in the study's rollout clips."""
@@ -238,5 +238,5 @@ def build_corpus(cfg: CorpusConfig, *, progress: bool = False) -> Path:
     staging = out / f".corpus.{os.getpid()}.json"
     staging.write_text(json.dumps(manifest, indent=1))
     os.replace(staging, out / "corpus.json")
-    log.info("corpus %s: %d clips, %d frames, %d tasks", out, manifest["clips"], frames_total, len(tasks))
+    LOG.info("corpus %s: %d clips, %d frames, %d tasks", out, manifest["clips"], frames_total, len(tasks))
     return out

@@ -151,7 +151,7 @@ class LeRobotFolder:
                 images = [Image.open(io.BytesIO(self._image_bytes(c, key))) for c in cells[begin : begin + block]]
                 yield np.stack([np.asarray(image.convert("RGB")) for image in images])
             return
-        from ..trainer.video import VideoFolder
+        from ..video import VideoFolder
 
         episode = int(row["episode_index"])
         if self.version.startswith("v2"):
@@ -223,16 +223,7 @@ def import_lerobot(
     if isinstance(cameras, str):
         raise TypeError(f"cameras={cameras!r}: pass a list of camera keys or names, e.g. [{cameras!r}]")
     folder = LeRobotFolder(dataset)
-    by_name = {_camera_name(k): k for k in folder.cameras}
-    if cameras is None:
-        keys = list(folder.cameras)
-    else:
-        unknown = [c for c in cameras if c not in folder.cameras and c not in by_name]
-        if unknown:
-            raise ValueError(
-                f"cameras={list(cameras)!r}: {unknown} not in the dataset; it has {folder.cameras or 'no cameras'}"
-            )
-        keys = [c if c in folder.cameras else by_name[c] for c in cameras]
+    keys = _camera_keys(folder, cameras)
     out = check_writable_target(out, overwrite=overwrite)
     state_keys = [
         k
@@ -245,67 +236,9 @@ def import_lerobot(
     first_view: View | None = None  # the first camera's view, recorded as the file's camera and size
     with DemoWriter(out, overwrite=overwrite) as writer:
         for row in folder.episodes:
-            columns = folder.frames_table(row)
-            required = [
-                "action",
-                "timestamp",
-                *state_keys,
-                *(k for k in keys if folder.features[k]["dtype"] == "image"),
-            ]
-            missing = [k for k in required if k not in columns] + (
-                ["next.success"] if has_success and "next.success" not in columns else []
-            )
-            if missing:
-                raise ValueError(
-                    f"LeRobot dataset {folder.root}: meta/info.json lists {missing} but the data of episode "
-                    f"{row['episode_index']} has no such column"
-                )
-            frames = len(columns["frame_index"])
-            if frames < 2:
-                raise ValueError(
-                    f"LeRobot dataset {folder.root}: episode {row['episode_index']} has {frames} frame(s); "
-                    "a demo needs at least two (an observation, an action, the next observation)"
-                )
-            steps = frames - 1
-            states = np.concatenate(
-                [np.zeros((frames, 0))] + [_column(columns, k, np.float64, frames) for k in state_keys], axis=1
-            )
-            proprio = (
-                _column(columns, "observation.state", np.float32, frames)
-                if "observation.state" in columns
-                else np.zeros((frames, 0), np.float32)
-            )
-            pixels: dict[View, np.ndarray] = {}
-            for key in keys:
-                # Block by block, so only the cropped (and resized) frames of an episode are held at once.
-                square = np.concatenate([_square(block, size) for block in folder.camera_frames(key, row, columns)])
-                view = (_camera_name(key), square.shape[1])
-                pixels[view] = square
-                first_view = first_view or view
-            rewards = np.zeros(steps)
-            if "next.reward" in columns:
-                all_rewards = np.asarray(columns["next.reward"], np.float64).reshape(-1)
-                rewards = all_rewards[:steps].copy()
-                rewards[-1] += all_rewards[steps]
-            successes = None
-            if has_success:
-                all_successes = np.asarray(columns["next.success"], bool).reshape(-1)
-                successes = all_successes[:steps].copy()
-                successes[-1] |= all_successes[steps]
-            done = bool(np.asarray(columns["next.done"]).reshape(-1)[-1]) if "next.done" in columns else False
-            writer.add(
-                Episode(
-                    seed=-1,
-                    actions=_column(columns, "action", np.float32, steps),
-                    rewards=rewards,
-                    states=states,
-                    proprio=proprio,
-                    successes=successes,
-                    terminated=done,
-                    truncated=not done,
-                    pixels=pixels,
-                )
-            )
+            episode = _episode(folder, row, keys, state_keys, size=size, has_success=has_success)
+            writer.add(episode)
+            first_view = first_view or next(iter(episode.pixels), None)
         kwargs: dict[str, Any] = {}
         if first_view is not None:
             # A LeRobot camera name is no camera of a registered env: record it only when no env is named.
@@ -321,3 +254,93 @@ def import_lerobot(
             episodes_tried=writer.count,
         )
         return writer.close(meta)
+
+
+def _camera_keys(folder: LeRobotFolder, cameras: Sequence[str] | None) -> list[str]:
+    """The feature keys of ``cameras`` (keys or short names; ``None``: every camera of the dataset)."""
+    if cameras is None:
+        return list(folder.cameras)
+    by_name = {_camera_name(k): k for k in folder.cameras}
+    unknown = [c for c in cameras if c not in folder.cameras and c not in by_name]
+    if unknown:
+        raise ValueError(
+            f"cameras={list(cameras)!r}: {unknown} not in the dataset; it has {folder.cameras or 'no cameras'}"
+        )
+    return [c if c in folder.cameras else by_name[c] for c in cameras]
+
+
+def _episode(
+    folder: LeRobotFolder, row: dict[str, Any], keys: list[str], state_keys: list[str], *, size: int | None,
+    has_success: bool,
+) -> Episode:  # fmt: skip
+    """One LeRobot episode (``row`` of its episode list) as N - 1 steps, the cameras ``keys`` as square views."""
+    columns = folder.frames_table(row)
+    _check_columns(folder, row, columns, keys, state_keys, has_success=has_success)
+    frames = len(columns["frame_index"])
+    steps = frames - 1
+    states = np.concatenate(
+        [np.zeros((frames, 0))] + [_column(columns, k, np.float64, frames) for k in state_keys], axis=1
+    )
+    proprio = (
+        _column(columns, "observation.state", np.float32, frames)
+        if "observation.state" in columns
+        else np.zeros((frames, 0), np.float32)
+    )
+    pixels: dict[View, np.ndarray] = {}
+    for key in keys:
+        # Block by block, so only the cropped (and resized) frames of an episode are held at once.
+        square = np.concatenate([_square(block, size) for block in folder.camera_frames(key, row, columns)])
+        pixels[(_camera_name(key), square.shape[1])] = square
+    rewards, successes = _rewards_and_successes(columns, steps, has_success=has_success)
+    done = bool(np.asarray(columns["next.done"]).reshape(-1)[-1]) if "next.done" in columns else False
+    return Episode(
+        seed=-1,
+        actions=_column(columns, "action", np.float32, steps),
+        rewards=rewards,
+        states=states,
+        proprio=proprio,
+        successes=successes,
+        terminated=done,
+        truncated=not done,
+        pixels=pixels,
+    )
+
+
+def _check_columns(
+    folder: LeRobotFolder, row: dict[str, Any], columns: dict[str, list[Any]], keys: list[str], state_keys: list[str],
+    *, has_success: bool,
+) -> None:  # fmt: skip
+    """Raise ``ValueError`` when the episode's data lacks a column its metadata lists, or has under two frames."""
+    required = ["action", "timestamp", *state_keys, *(k for k in keys if folder.features[k]["dtype"] == "image")]
+    missing = [k for k in required if k not in columns] + (
+        ["next.success"] if has_success and "next.success" not in columns else []
+    )
+    if missing:
+        raise ValueError(
+            f"LeRobot dataset {folder.root}: meta/info.json lists {missing} but the data of episode "
+            f"{row['episode_index']} has no such column"
+        )
+    frames = len(columns["frame_index"])
+    if frames < 2:
+        raise ValueError(
+            f"LeRobot dataset {folder.root}: episode {row['episode_index']} has {frames} frame(s); "
+            "a demo needs at least two (an observation, an action, the next observation)"
+        )
+
+
+def _rewards_and_successes(
+    columns: dict[str, list[Any]], steps: int, *, has_success: bool
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """float64 (steps,) rewards and bool (steps,) success flags (``None`` without them): the dropped last
+    action's reward is added to the last kept step's and its success or-ed into it."""
+    rewards = np.zeros(steps)
+    if "next.reward" in columns:
+        all_rewards = np.asarray(columns["next.reward"], np.float64).reshape(-1)
+        rewards = all_rewards[:steps].copy()
+        rewards[-1] += all_rewards[steps]
+    successes = None
+    if has_success:
+        all_successes = np.asarray(columns["next.success"], bool).reshape(-1)
+        successes = all_successes[:steps].copy()
+        successes[-1] |= all_successes[steps]
+    return rewards, successes

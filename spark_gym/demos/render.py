@@ -128,6 +128,8 @@ def render_demos(
     Raises:
         ValueError: the file has no simulator states, the camera is not the env's, the size is invalid.
     """
+    from tqdm import tqdm
+
     workers = check_workers(workers)
     path = Path(demos)
     with DemoFile(path) as file:
@@ -152,30 +154,15 @@ def render_demos(
         initializer=_init_worker,
         initargs=(str(path), meta.env_id, meta.env_kwargs, camera, size),
     )
-    with update_demos(path, out) as file, _Bar(progress, f"render {camera} {size}px", count) as advance:
+    description = f"render {camera} {size}px"
+    with (
+        update_demos(path, out) as file,
+        tqdm(total=count, desc=description, unit="episode", dynamic_ncols=True, disable=not progress) as bar,
+    ):
         try:
             for name, episode_frames in zip(sorted(file["episodes"]), frames, strict=True):
                 write_pixels(file["episodes"][name], (camera, size), episode_frames, render_quality=quality)
-                advance()
+                bar.update(1)
         finally:
             frames.close()
     return Path(path if out is None else out)
-
-
-class _Bar:
-    def __init__(self, enabled: bool, description: str, total: int) -> None:
-        self.enabled, self.description, self.total = enabled, description, total
-
-    def __enter__(self) -> Any:
-        if not self.enabled:
-            return lambda: None
-        from rich.progress import Progress
-
-        self._bar = Progress()
-        self._bar.__enter__()
-        task = self._bar.add_task(self.description, total=self.total)
-        return lambda: self._bar.advance(task)
-
-    def __exit__(self, *exc: Any) -> None:
-        if self.enabled:
-            self._bar.__exit__(*exc)

@@ -12,6 +12,7 @@ the ridge probe of the features against the true state. Results: ``results.json`
 from __future__ import annotations
 
 import json
+import logging
 import platform
 import time
 from dataclasses import asdict, dataclass, field
@@ -22,7 +23,9 @@ import numpy as np
 
 from .stats import record_intervals
 from .steps import PostTraining, ensure_corpus, ensure_demos, post_train, task_file, write_clips
-from .tables import BASELINE, bar_plot, print_tables, results_markdown
+from .tables import BASELINE, bar_plot, results_markdown
+
+LOG = logging.getLogger(__name__)
 
 CONDITIONS = (BASELINE, "spark", "mae", "siammae")
 """``baseline``: the encoder as given, frozen; the others: post-trained with that objective, then frozen."""
@@ -165,34 +168,55 @@ def _machine() -> dict[str, Any]:
 
 
 def run_study(cfg: StudyConfig) -> dict[str, Any]:
-    """Run (or continue) the study; return the results record (also written to ``out_dir/results.json``)."""
-    from rich.console import Console
+    """Run (or continue) the study; return the results record (also written to ``out_dir/results.json``).
 
-    from spark_gym.bc import run_bc
+    Logs each step (``logging``, info level) and prints nothing: command lines print the tables
+    (``tables.print_tables``)."""
     from spark_gym.encoders import load_encoder
-    from spark_gym.probe import probe_demos
 
     cfg.check()
     if cfg.threads is not None:
         import torch
 
         torch.set_num_threads(cfg.threads)
-    console = Console()
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     timings: dict[str, float] = {}
-    base_encoder = load_encoder(cfg.encoder)
+    base_encoder = load_encoder(cfg.encoder)  # a bad spec fails here, before any demo is collected
     image_size = cfg.image_size or base_encoder.image_size
 
     tick = time.perf_counter()
-    demo_paths = {}
+    demo_paths, render_sizes = _collect_demos(cfg, out, image_size)
+    timings["demos_s"] = time.perf_counter() - tick
+    encoders, histories = _post_train_conditions(cfg, out, image_size, demo_paths, render_sizes, timings)
+    runs, probe = _evaluate_conditions(cfg, out, image_size, demo_paths, encoders, timings)
+    record = {
+        "meta": {
+            "config": asdict(cfg),
+            "encoders": encoders,
+            "post_training_history": {c: h[-1:] for c, h in histories.items()},
+            "machine": _machine(),
+            "timings_s": {k: round(v, 1) for k, v in timings.items()},
+            "seconds": round(time.perf_counter() - started, 1),
+        },
+        "runs": runs,
+        "probe": probe,
+    }
+    record["intervals"] = record_intervals(record)
+    _write_results(record, out)
+    return record
+
+
+def _collect_demos(cfg: StudyConfig, out: Path, image_size: int) -> tuple[dict[str, Path], set[int]]:
+    """Every task's demo file with each BC camera's view rendered in: ({task: path}, the render sides used)."""
+    demo_paths: dict[str, Path] = {}
     render_sizes = set()
     for task in cfg.tasks:
         protocol = protocol_for(cfg, task, image_size)
         render_sizes.add(protocol.render_size)
-        console.print(f"[bold]demos[/] {task}: {protocol.demos} expert demos (noise {cfg.demo_noise}), "
-                      f"{protocol.render_size} px")  # fmt: skip
+        LOG.info("demos %s: %d expert demos (noise %s), %d px", task, protocol.demos, cfg.demo_noise,
+                 protocol.render_size)  # fmt: skip
         for camera in cameras_for(cfg, protocol):  # the first collects, the others render their view in
             demo_paths[task] = ensure_demos(
                 task,
@@ -205,33 +229,65 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
                 workers=cfg.workers,
                 progress=cfg.progress,
             )
-    timings["demos_s"] = time.perf_counter() - tick
+    return demo_paths, render_sizes
 
+
+def _post_train_conditions(
+    cfg: StudyConfig, out: Path, image_size: int, demo_paths: dict[str, Path], render_sizes: set[int],
+    timings: dict[str, float],
+) -> tuple[dict[str, str], dict[str, list[dict[str, Any]]]]:  # fmt: skip
+    """Post-train the encoder once per non-baseline condition, adding the steps' seconds to ``timings``.
+
+    Returns:
+        ({condition: encoder spec, the baseline's the given one}, {condition: its training history}).
+    """
     encoders: dict[str, str] = {BASELINE: cfg.encoder}
     histories: dict[str, list[dict[str, Any]]] = {}
     trained = [c for c in cfg.conditions if c != BASELINE]
-    if trained:
+    if not trained:
+        return encoders, histories
+    tick = time.perf_counter()
+    data = _post_training_video(cfg, out, image_size, demo_paths, render_sizes)
+    timings["clips_s"] = time.perf_counter() - tick
+    for condition in trained:
         tick = time.perf_counter()
-        if cfg.post.data:
-            data = list(cfg.post.data)
-        elif cfg.post.video == "corpus":
-            data = [str(ensure_corpus(cfg.tasks, out / "corpus", cfg.post, image_size=image_size,
-                                      workers=cfg.workers, progress=cfg.progress))]  # fmt: skip
-        else:
-            # The demos' own frames (every preset renders at the same side for one image_size).
-            (clip_size,) = render_sizes
-            data = [str(write_clips(list(demo_paths.values()), out / "clips", image_size=clip_size))]
-        timings["clips_s"] = time.perf_counter() - tick
-        for condition in trained:
-            tick = time.perf_counter()
-            length = f"{cfg.post.epochs} epochs" if cfg.post.epochs else f"{cfg.post.steps} steps"
-            console.print(f"[bold]post-training[/] {cfg.encoder} with {condition}: {length} x "
-                          f"{cfg.post.batch_size} pairs on {data}")  # fmt: skip
-            encoder_dir, history = post_train(cfg.encoder, condition, data, out / "encoders" / condition, cfg.post,
-                                              image_size=image_size, progress=cfg.progress)  # fmt: skip
-            encoders[condition] = str(encoder_dir)
-            histories[condition] = history
-            timings[f"post_train_{condition}_s"] = time.perf_counter() - tick
+        length = f"{cfg.post.epochs} epochs" if cfg.post.epochs else f"{cfg.post.steps} steps"
+        LOG.info("post-training %s with %s: %s x %d pairs on %s", cfg.encoder, condition, length,
+                 cfg.post.batch_size, data)  # fmt: skip
+        encoder_dir, history = post_train(cfg.encoder, condition, data, out / "encoders" / condition, cfg.post,
+                                          image_size=image_size, progress=cfg.progress)  # fmt: skip
+        encoders[condition] = str(encoder_dir)
+        histories[condition] = history
+        timings[f"post_train_{condition}_s"] = time.perf_counter() - tick
+    return encoders, histories
+
+
+def _post_training_video(
+    cfg: StudyConfig, out: Path, image_size: int, demo_paths: dict[str, Path], render_sizes: set[int]
+) -> list[str]:
+    """The ``data`` of every post-training run: ``cfg.post.data``, else the corpus, else the demos' clips."""
+    if cfg.post.data:
+        return list(cfg.post.data)
+    if cfg.post.video == "corpus":
+        return [str(ensure_corpus(cfg.tasks, out / "corpus", cfg.post, image_size=image_size, workers=cfg.workers,
+                                  progress=cfg.progress))]  # fmt: skip
+    # The demos' own frames (every preset renders at the same side for one image_size).
+    (clip_size,) = render_sizes
+    return [str(write_clips(list(demo_paths.values()), out / "clips", image_size=clip_size))]
+
+
+def _evaluate_conditions(
+    cfg: StudyConfig, out: Path, image_size: int, demo_paths: dict[str, Path], encoders: dict[str, str],
+    timings: dict[str, float],
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:  # fmt: skip
+    """BC (and the probe) of every (condition, task), adding each one's BC seconds to ``timings``.
+
+    Returns:
+        (one row per (condition, task, seed), one probe row per (condition, task)).
+    """
+    from spark_gym.bc import run_bc
+    from spark_gym.encoders import load_encoder
+    from spark_gym.probe import probe_demos
 
     runs: list[dict[str, Any]] = []
     probe: list[dict[str, Any]] = []
@@ -256,26 +312,15 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
                 (res,) = probe_demos(demo_paths[task], [viewer], camera=cameras[0], image_size=protocol.render_size,
                                      cache_dir=cache)  # fmt: skip
                 probe.append({"condition": condition, **res.to_dict(), "encoder": encoders[condition]})
+    return runs, probe
 
-    record = {
-        "meta": {
-            "config": asdict(cfg),
-            "encoders": encoders,
-            "post_training_history": {c: h[-1:] for c, h in histories.items()},
-            "machine": _machine(),
-            "timings_s": {k: round(v, 1) for k, v in timings.items()},
-            "seconds": round(time.perf_counter() - started, 1),
-        },
-        "runs": runs,
-        "probe": probe,
-    }
-    record["intervals"] = record_intervals(record)
+
+def _write_results(record: dict[str, Any], out: Path) -> None:
+    """``results.json``, ``tables.md`` and ``bars.png`` (without matplotlib: none) in ``out``."""
     (out / "results.json").write_text(json.dumps(record, indent=1))
     (out / "tables.md").write_text(results_markdown(record))
     plot = bar_plot(record, out / "bars.png")
-    print_tables(record, title=f"{cfg.encoder}: baseline vs post-trained (best over training)")
-    console.print(f"wrote {out / 'results.json'}, {out / 'tables.md'}" + (f", {plot}" if plot else ""))
-    return record
+    LOG.info("wrote %s, %s%s", out / "results.json", out / "tables.md", f", {plot}" if plot else "")
 
 
 def cameras_for(cfg: StudyConfig, protocol: Any) -> tuple[str | None, ...]:

@@ -195,12 +195,25 @@ def _max_tasks(runs: Sequence[dict[str, Any]]) -> int:
     )
 
 
-def print_tables(record: dict[str, Any], stat: str = "best", title: str = "") -> None:
-    """The suite tables of ``stat`` (and the probe) as rich tables in the terminal."""
-    from rich.console import Console
-    from rich.markdown import Markdown
+def tables_title(record: dict[str, Any]) -> str:
+    """The heading of a study's terminal tables: ``<encoder>: baseline vs post-trained (best over training)``."""
+    return f"{record['meta']['config']['encoder']}: baseline vs post-trained (best over training)"
 
-    console = Console(width=max(Console().width, 140))
-    if title:
-        console.rule(title)
-    console.print(Markdown(results_markdown(record, stats=(stat,))))
+
+def format_tables(record: dict[str, Any], stat: str = "best", title: str = "") -> Any:
+    """The suite tables of ``stat`` (and the probe) as one rich renderable: a rule with ``title`` (none when empty),
+    then the markdown tables."""
+    from rich.console import Group
+    from rich.markdown import Markdown
+    from rich.rule import Rule
+
+    tables = Markdown(results_markdown(record, stats=(stat,)))
+    return Group(Rule(title), tables) if title else tables
+
+
+def print_tables(record: dict[str, Any], stat: str = "best", title: str = "") -> None:
+    """Print :func:`format_tables` to the terminal, at least 140 columns wide; for command lines (library
+    functions return records and leave printing to them)."""
+    from rich.console import Console
+
+    Console(width=max(Console().width, 140)).print(format_tables(record, stat, title))

@@ -220,10 +220,15 @@ def test_centre_crop_trains_and_evaluates_on_the_same_cropped_frames(demos, tmp_
     np.testing.assert_allclose(x[:3, 2 * d : 3 * d], hand, atol=1e-5)  # flare's last block: the current frame
 
 
-def test_oracle_bc_runs_on_the_state(demos, tmp_path):
-    result = run_bc(demos, tiny(criterion="any"), encoder=None, out_dir=tmp_path, num_envs=2, progress=False)
+def test_oracle_bc_runs_on_the_state(demos, tmp_path, capsys, caplog):
+    import logging
+
+    with caplog.at_level(logging.INFO, logger="spark_gym.bc"):
+        result = run_bc(demos, tiny(criterion="any"), encoder=None, out_dir=tmp_path, num_envs=2, progress=False)
     assert result.encoder == "oracle-state" and result.features["state_dim"] == 39
     assert result.metric == "success_any"
+    assert capsys.readouterr().out == ""  # the table is spark-gym bc's to print; the result is logged in a line
+    assert f"behaviour cloning {ENV}, oracle-state: success_any best" in caplog.text
 
 
 def test_batchnorm_policies_evaluate_in_eval_mode():
@@ -281,6 +286,7 @@ def test_cli_runs_and_reports_bad_input_in_one_line(demos, tmp_path):
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]
     assert json.loads((tmp_path / "results.json").read_text())["protocol"]["seeds"] == [3]
+    assert "behaviour cloning" in out.stdout and "oracle-state" in out.stdout  # the table
     bad = subprocess.run([*base, "--preset", "cortex"], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 1 and "spark-gym bc: error: BC preset 'cortex' is unknown" in bad.stderr
     assert "Traceback" not in bad.stderr

@@ -14,9 +14,11 @@ pytestmark = pytest.mark.sim
 TASK = "SparkGym/Metaworld-drawer-open-v0"
 
 
-def test_a_collected_file_records_how_it_was_made(tmp_path):
-    path = collect_demos(TASK, episodes=1, out=tmp_path, seed=7, image_size=24, workers=1)
+def test_a_collected_file_records_how_it_was_made(tmp_path, capsys):
+    path = collect_demos(TASK, episodes=1, out=tmp_path, seed=7, image_size=24, workers=1, progress=True)
     assert path == tmp_path / "Metaworld-drawer-open-v0.hdf5"
+    shown = capsys.readouterr()
+    assert shown.out == "" and f"demos {TASK}" in shown.err and "1/1" in shown.err and "tried" in shown.err
     assert [p.name for p in tmp_path.iterdir()] == [path.name]  # no temp file left behind
     with DemoFile(path) as demos:
         meta = demos.meta

@@ -69,13 +69,15 @@ def test_rerendered_frames_equal_the_live_ones(env_id, camera, other, opened):
         env.make_camera(camera, 0)
 
 
-def test_render_demos_stores_the_live_frames_of_another_view(tmp_path):
+def test_render_demos_stores_the_live_frames_of_another_view(tmp_path, capsys):
     env_id = "SparkGym/Metaworld-drawer-open-v0"
     live = random_episode(env_id, seed=2, image_size=32)
     other_live = random_episode(env_id, seed=2, actions=live.actions, camera="corner", image_size=20)
     meta = DemoMeta(env_id=env_id, env_kwargs={"image_size": 32, "camera": "top_cap2"}, suite="", expert="random")
     path = write_demos(tmp_path / "d.hdf5", meta, [live, live])
-    render_demos(path, camera="corner", size=20, workers=1)
+    render_demos(path, camera="corner", size=20, workers=1, progress=True)
+    shown = capsys.readouterr()
+    assert shown.out == "" and "render corner 20px" in shown.err and "2/2" in shown.err  # the progress bar
     for stored in load_demos(path):
         np.testing.assert_array_equal(stored.pixels[("corner", 20)], other_live.pixels[("corner", 20)])
         np.testing.assert_array_equal(stored.pixels[("top_cap2", 32)], live.pixels[("top_cap2", 32)])

@@ -4,6 +4,7 @@ what the first left; the probe CLI on the same demos; bad study configurations."
 from __future__ import annotations
 
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -71,17 +72,22 @@ def test_a_tiny_study_writes_results_tables_and_plot(study):
     assert len({round(p["r2"], 9) for p in record["probe"]}) == 3
 
 
-def test_a_rerun_reuses_demos_encoders_and_finished_bc_runs(study):
+def test_a_rerun_reuses_demos_encoders_and_finished_bc_runs(study, capsys, caplog):
     out, record = study
     stamps = {p: p.stat().st_mtime_ns for p in [*out.glob("bc/*/*/results.json"), *out.glob("demos/*.hdf5")]}
     threads = torch.get_num_threads()
     try:
-        again = run_study(replace(tiny(out), threads=1))
+        with caplog.at_level(logging.INFO, logger="spark_gym.study"):
+            again = run_study(replace(tiny(out), threads=1))
         assert again["meta"]["machine"]["torch_threads"] == 1 and again["meta"]["config"]["threads"] == 1
     finally:
         torch.set_num_threads(threads)
     assert again["runs"] == record["runs"]
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    # A library function: its status lines are log records, the tables are the command lines' to print.
+    assert capsys.readouterr().out == ""
+    assert f"demos {TASK}: 3 expert demos" in caplog.text and "post-training vit-micro-random with spark" in caplog.text
+    assert f"wrote {out / 'results.json'}" in caplog.text
 
 
 def test_probe_cli_on_the_study_demos(study, tmp_path):

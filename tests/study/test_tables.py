@@ -105,3 +105,19 @@ def test_a_single_evaluation_gives_one_table(record):
         run["curve"] = [{"epoch": 30, "success_last": run["best"]}]
     text = results_markdown(record)
     assert "best = final" in text and "final over training" not in text and text.count("**Meta-World**") == 1
+
+
+def test_terminal_tables_are_rendered_for_command_lines_to_print(record, capsys):
+    import io
+
+    from rich.console import Console
+
+    from spark_gym.study.tables import format_tables, tables_title
+
+    record["meta"] = {"config": {"encoder": "vit-mini-sim"}}
+    assert tables_title(record) == "vit-mini-sim: baseline vs post-trained (best over training)"
+    screen = Console(file=io.StringIO(), width=160)
+    screen.print(format_tables(record, title=tables_title(record)))
+    text = screen.file.getvalue()
+    assert "vit-mini-sim: baseline vs post-trained" in text and "gain (spark)" in text and "Representation" in text
+    assert capsys.readouterr().out == ""  # formatting prints nothing itself
