@@ -15,6 +15,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import errno
+import glob
 import hashlib
 import os
 import shutil
@@ -26,11 +27,19 @@ _AT_FDCWD = -100
 _RENAME_EXCHANGE = 2
 
 
+def host_token() -> str:
+    """This host and pid namespace: containers sharing a host name (``--network=host``) do not share pids."""
+    host = socket.gethostname().replace(".", "-")
+    try:
+        return f"{host}-{os.stat('/proc/self/ns/pid').st_ino}"
+    except OSError:
+        return host
+
+
 def staging_path(target: str | os.PathLike[str], suffix: str = ".tmp") -> Path:
     """``.<name>.<host>.<pid>.<random><suffix>`` beside ``target``."""
     target = Path(target)
-    host = socket.gethostname().replace(".", "-")
-    return target.with_name(f".{target.name}.{host}.{os.getpid()}.{uuid.uuid4().hex[:8]}{suffix}")
+    return target.with_name(f".{target.name}.{host_token()}.{os.getpid()}.{uuid.uuid4().hex[:8]}{suffix}")
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
@@ -59,9 +68,9 @@ def remove_stale_staging(target: str | os.PathLike[str], suffix: str = ".tmp") -
     Leftovers of other hosts (a shared folder) are kept: their writers cannot be checked from here.
     """
     target = Path(target)
-    host = socket.gethostname().replace(".", "-")
+    host = host_token()
     removed = []
-    for stale in target.parent.glob(f".{target.name}.{host}.*{suffix}"):
+    for stale in target.parent.glob(f"{glob.escape(f'.{target.name}.{host}.')}*{glob.escape(suffix)}"):
         pid = stale.name[len(f".{target.name}.{host}.") :].split(".", 1)[0]
         if pid.isdigit() and int(pid) != os.getpid() and not process_alive(int(pid)):
             if stale.is_dir():

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spark_gym.files import publish_file, remove_stale_staging, replace_directory, staging_path
+from spark_gym.files import host_token, publish_file, remove_stale_staging, replace_directory, staging_path
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -49,7 +48,7 @@ def test_publish_without_replace_never_replaces_a_file_that_appeared(tmp_path):
 
 def test_stale_staging_of_dead_writers_is_removed_and_live_ones_kept(tmp_path):
     target = tmp_path / "x.hdf5"
-    host = socket.gethostname().replace(".", "-")
+    host = host_token()
     done = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     dead_pid = int(done.stdout)  # a process that has exited
     stale = tmp_path / f".x.hdf5.{host}.{dead_pid}.ab12cd34.tmp"

@@ -83,7 +83,8 @@ class FrameEncoder:
                 "(encoder.save_pretrained('dir')) and wrap with encoder='dir', which pickles as that path"
             )
         fingerprint = self.encoder.fingerprint(provenance=False)
-        return (_by_spec, (spec, self.device, self.dtype_name, self.channels_first, fingerprint))
+        preprocess = self.encoder.preprocess_config.to_dict()  # a centre crop is not part of the spec
+        return (_by_spec, (spec, self.device, self.dtype_name, self.channels_first, fingerprint, preprocess))
 
     def __call__(self, frames: np.ndarray) -> np.ndarray:
         """Encode frames: uint8 or [0, 1] float, (B, H, W, 3) or (B, 3, H, W) -> float32 (B, D)."""
@@ -106,8 +107,13 @@ def _loadable(spec: str) -> bool:
     return spec in list_encoders() or spec.startswith("hf:") or Path(spec).is_dir()
 
 
-def _by_spec(spec: str, device: str, dtype: str, channels_first: bool, fingerprint: str) -> FrameEncoder:
+def _by_spec(spec: str, device: str, dtype: str, channels_first: bool, fingerprint: str,
+             preprocess: dict[str, Any]) -> FrameEncoder:  # fmt: skip
+    from spark_gym.encoders.registry import PreprocessConfig
+
     frames = FrameEncoder(spec, device=device, dtype=dtype, channels_first=channels_first, owner="unpickled wrapper")
+    if frames.encoder.preprocess_config.to_dict() != preprocess:
+        frames.encoder = frames.encoder.with_preprocess(PreprocessConfig.from_dict(preprocess))
     if frames.encoder.fingerprint(provenance=False) != fingerprint:
         raise ValueError(
             f"the wrapper was pickled with an encoder named {spec!r} whose weights differ from what {spec!r} loads "

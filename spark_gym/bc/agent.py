@@ -173,9 +173,14 @@ class BCAgent:
             config = self.config
             if self.encoder is not None:
                 spec = str(config.encoder)
-                loadable = spec in list_encoders() or Path(spec).is_dir()
+                # An agent loaded with a copied encoder copies it again ("encoder" names its own folder).
+                loadable = spec != ENCODER_DIR and (spec in list_encoders() or Path(spec).is_dir())
                 if copy_encoder or (copy_encoder is None and not loadable):
-                    self.encoder.save_pretrained(staging / ENCODER_DIR)  # its preprocessing (and crop) saved with it
+                    source = self.encoder.source
+                    try:  # its preprocessing (and crop) saved with it
+                        self.encoder.save_pretrained(staging / ENCODER_DIR)
+                    finally:  # save_pretrained repoints source at the staging folder, which is about to move
+                        self.encoder.source = source
                     config = dataclasses.replace(config, encoder=ENCODER_DIR, centre_crop=None)
                 elif Path(spec).is_dir():
                     config = dataclasses.replace(config, encoder=str(Path(spec).absolute()))

@@ -89,7 +89,11 @@ def _start_worker(parent: int, initializer: Callable[..., None], *initargs: Any)
 
 
 def die_with_parent(parent: int) -> bool:
-    """Have the kernel SIGKILL this process when ``parent`` exits (Linux); ``False`` where unsupported."""
+    """Have the kernel SIGKILL this process when ``parent`` exits (Linux); ``False`` where unsupported.
+
+    The signal follows the parent *thread* that started the worker: ``ordered_map`` must be driven by a thread
+    that outlives its workers (the main thread, in every caller here).
+    """
     name = ctypes.util.find_library("c")
     prctl = getattr(ctypes.CDLL(name), "prctl", None) if name else None
     if prctl is None or prctl(1, int(signal.SIGKILL), 0, 0, 0) != 0:  # 1 = PR_SET_PDEATHSIG

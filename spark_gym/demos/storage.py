@@ -32,6 +32,7 @@ import json
 import logging
 import os
 import shutil
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -122,7 +123,11 @@ def write_pixels(group: Any, view: View, frames: np.ndarray, render_quality: str
     dataset = group.create_dataset(path, data=frames, chunks=(1, size, size, 3), compression="gzip", compression_opts=4,
                                    fletcher32=True)  # fmt: skip
     dataset.attrs["sha256"] = digest([("pixels", frames)])
-    views = {tuple(v) for v in json.loads(group.attrs.get("views", "[]"))} | {(view[0], size)}
+    if "views" in group.attrs:
+        views = {tuple(v) for v in json.loads(group.attrs["views"])}
+    else:  # a file from before the list was kept: what the group holds now
+        views = {(c, int(z)) for c, sizes in group.get("pixels", {}).items() for z in sizes}
+    views |= {(view[0], size)}
     group.attrs["views"] = json.dumps(sorted(views))  # what the group must list when read (a lost link is damage)
     if render_quality is not None:
         dataset.attrs["render_quality"] = render_quality
@@ -197,8 +202,8 @@ class DemoWriter:
         try:
             return publish_file(self._temp, self.path, replace=self.overwrite)
         except FileExistsError:
-            kept = self.path.with_name(f"{self.path.stem}.{os.getpid()}{self.path.suffix}")
-            os.replace(self._temp, kept)
+            kept = self.path.with_name(f"{self.path.stem}.{os.getpid()}-{uuid.uuid4().hex[:6]}{self.path.suffix}")
+            publish_file(self._temp, kept, replace=False)
             raise FileExistsError(
                 f"{str(self.path)!r} was created by another writer while this one collected; it was not replaced. "
                 f"These {self.count} episodes were kept as {str(kept)!r}: compare, then rename one or pass overwrite"

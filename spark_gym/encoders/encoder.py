@@ -172,11 +172,15 @@ class SparkEncoder(nn.Module):
         config = dataclasses.replace(
             self.preprocess_config, resize_size=round(self.image_size / fraction), interpolation="bicubic"
         )
-        cropped = SparkEncoder(self.backbone, self.family, config, source=self.source, base=self.base,
-                               dtype=self.dtype, provenance=self.provenance)  # fmt: skip
-        cropped.gradient_checkpointing = self.gradient_checkpointing
-        cropped.train(self.training)
-        return cropped.to(self.device)
+        return self.with_preprocess(config)
+
+    def with_preprocess(self, config: PreprocessConfig) -> SparkEncoder:
+        """The same weights (shared, not copied) behind another image pipeline ``config``."""
+        twin = SparkEncoder(self.backbone, self.family, config, source=self.source, base=self.base,
+                            dtype=self.dtype, provenance=self.provenance)  # fmt: skip
+        twin.gradient_checkpointing = self.gradient_checkpointing
+        twin.train(self.training)
+        return twin.to(self.device)
 
     # -- the contract --------------------------------------------------------------------------
     def pixel_values(self, images: np.ndarray | torch.Tensor) -> torch.Tensor:

@@ -99,6 +99,21 @@ def test_a_run_saves_agents_that_replay_its_final_evaluation(tmp_path):
     assert loaded.config.protocol["epochs"] == 1 and loaded.config.pipeline["frame_stack"] == 3
 
 
+def test_saving_a_copy_keeps_the_encoder_live_and_a_loaded_copy_is_copied_again(tmp_path, monkeypatch):
+    encoder = load_encoder("vit-micro-random")
+    with torch.no_grad():
+        next(encoder.parameters()).add_(0.5)
+    first = agent(encoder).save(tmp_path / "a", copy_encoder=True)
+    assert encoder.source == "vit-micro-random"  # not the staging folder save_pretrained wrote into
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "encoder").mkdir()  # an unrelated folder of that name where the process runs
+    second = BCAgent.load(first).save(tmp_path / "b")
+    assert json.loads((second / "agent.json").read_text())["encoder"] == "encoder" and (second / "encoder").is_dir()
+    np.testing.assert_array_equal(
+        next(BCAgent.load(second).encoder.parameters()).detach(), next(encoder.parameters()).detach()
+    )
+
+
 def test_bad_input(tmp_path):
     with pytest.raises(FileNotFoundError, match="is not a BC agent directory"):
         BCAgent.load(tmp_path)

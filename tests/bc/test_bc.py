@@ -125,9 +125,9 @@ def test_a_damaged_cache_entry_is_named_removed_and_recomputed(demos, tmp_path, 
     else:
         data[len(data) // 3] ^= 0xFF  # inside episode_0's floats: only zip's CRC-32 notices
     first.path.write_bytes(bytes(data))
-    import socket
+    from spark_gym.files import host_token
 
-    host = socket.gethostname().replace(".", "-")
+    host = host_token()
     stale = tmp_path / f".{first.path.name}.{host}.999999.ab12cd34.tmp.npz"  # a dead writer's leftover
     stale.write_bytes(b"half")
     with caplog.at_level(logging.WARNING, logger="spark_gym.bc.dataset"):

@@ -142,6 +142,21 @@ def test_a_flipped_byte_anywhere_in_the_data_is_refused_never_loaded(tmp_path):
     assert refused >= 30  # almost every byte of the file is data or its index
 
 
+def test_a_view_added_to_a_file_from_before_the_digests_keeps_every_view_readable(tmp_path):
+    from spark_gym.demos.storage import write_pixels
+
+    path = write_demos(tmp_path / "old.hdf5", make_meta(), [make_episode(0), make_episode(1)])
+    with update_demos(path) as file:  # as written before views and digests were recorded
+        for group in file["episodes"].values():
+            del group.attrs["views"], group.attrs["sha256"]
+    size = 8
+    with update_demos(path) as file:
+        for group in file["episodes"].values():
+            write_pixels(group, ("other", size), np.zeros((8, size, size, 3), np.uint8))
+    for episode in load_demos(path):
+        assert len(episode.pixels) == 3 and ("other", size) in episode.pixels  # two from make_episode, one added
+
+
 def test_foreign_and_newer_files_are_refused(tmp_path):
     foreign = tmp_path / "foreign.hdf5"
     with h5py.File(foreign, "w") as file:

@@ -75,6 +75,17 @@ def test_a_pickled_wrapped_env_reloads_its_encoder_by_spec_in_another_process(tm
         env.close()
 
 
+def test_a_centre_cropped_encoder_pickles_with_its_crop():
+    cropped = load_encoder("vit-micro-random").with_centre_crop(0.5)
+    env = SparkObservationWrapper(gym.make(ENVS[0], image_size=64), encoder=cropped)
+    try:
+        twin = pickle.loads(pickle.dumps(env))
+        np.testing.assert_array_equal(twin.reset(seed=2)[0], env.reset(seed=2)[0])
+        twin.close()
+    finally:
+        env.close()
+
+
 def test_an_encoder_that_exists_only_in_memory_is_not_pickled_silently(tmp_path):
     changed = load_encoder("vit-micro-random")
     with torch.no_grad():
