@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from ..files import remove_stale_staging, staging_path
 from .parallel import check_workers, on_release, ordered_map
 
 __all__ = ["CorpusConfig", "build_corpus", "corpus_tasks"]
@@ -220,7 +221,8 @@ def build_corpus(cfg: CorpusConfig, *, progress: bool = False) -> Path:
     cfg_dict = asdict(cfg)
     for path, frames in zip(paths, ordered_map(_rollout, items, workers=workers, initializer=_init_worker,
                                                initargs=(cfg_dict,)), strict=True):  # fmt: skip
-        staging = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+        remove_stale_staging(path, ".tmp.npz")  # a killed build's half-written clip
+        staging = staging_path(path, ".tmp.npz")
         np.savez(staging, frames=frames, fps=np.float64(CLIP_FPS))
         os.replace(staging, path)
         if bar is not None:

@@ -174,7 +174,10 @@ class FrameArrays:
         for entry in entries:
             path = Path(entry).expanduser()
             if path.is_dir():
-                found = sorted(path.glob("*.npz")) or sorted(p for s in _HDF5_SUFFIXES for p in path.glob(f"*{s}"))
+                # Hidden files are writers' staging files (half-written until renamed), never clips.
+                found = sorted(_visible(path, "*.npz")) or sorted(
+                    p for s in _HDF5_SUFFIXES for p in _visible(path, f"*{s}")
+                )
                 if not found:
                     raise ValueError(f"folder {str(path)!r} holds no .npz files; pass the folder that holds the clips")
                 self.paths.extend(found)
@@ -356,4 +359,9 @@ def build_source(paths: list[str], fps: float) -> ClipSource:
 
 
 def _holds_arrays(folder: Path) -> bool:
-    return any(next(folder.glob(pattern), None) is not None for pattern in ("*.npz", "*.h5", "*.hdf5"))
+    return any(next(iter(_visible(folder, pattern)), None) is not None for pattern in ("*.npz", "*.h5", "*.hdf5"))
+
+
+def _visible(folder: Path, pattern: str) -> list[Path]:
+    """``folder.glob(pattern)`` without hidden files (Python's glob matches them)."""
+    return [p for p in folder.glob(pattern) if not p.name.startswith(".")]

@@ -299,8 +299,9 @@ def test_frame_arrays(tmp_path: Path) -> None:
     clips = [np.stack([code_frame(i) for i in range(n)]) for n in (40, 30)]
     np.savez(tmp_path / "a.npz", frames=clips[0])
     np.savez_compressed(tmp_path / "b.npz", frames=clips[1], fps=np.float32(15))
+    (tmp_path / ".a.npz.host.123.0badf00d.tmp.npz").write_bytes(b"PK\x03\x04 half")  # a killed writer's staging
     source = FrameArrays(tmp_path, fps=10.0)
-    assert len(source) == 2 and [source.num_frames(i) for i in range(2)] == [40, 30]
+    assert len(source) == 2 and [source.num_frames(i) for i in range(2)] == [40, 30]  # the hidden file is no clip
     assert [source.fps(i) for i in range(2)] == [10.0, 15.0]
     np.testing.assert_array_equal(source.read(1, [29, 0, 0]), clips[1][[29, 0, 0]])
     np.savez(tmp_path / "other.npz", obs=clips[0])
