@@ -90,19 +90,26 @@ def evaluate(
     dtype: str = "float32",
 ) -> EvalResult:
     """Deprecated: build a :class:`BCAgent` and call :func:`evaluate_agent` (this does exactly that)."""
+    warnings.warn("evaluate(policy, ...) is deprecated; use evaluate_agent(BCAgent...)", DeprecationWarning, 2)
+    assert policy.action_dim == action_dim * protocol.chunk
+    agent = BCAgent.create(policy, env_id=env_id, env_kwargs=env_kwargs, encoder=encoder, chunk=protocol.chunk,
+                           pipeline={**protocol.pipeline_options(), "dtype": dtype},
+                           action_space=action_space_of(env_id, env_kwargs))  # fmt: skip
+    episodes = protocol.eval_episodes if episodes is None else episodes
+    return evaluate_agent(agent, episodes=episodes, num_envs=num_envs, horizon=protocol.horizon)
+
+
+def action_space_of(env_id: str, env_kwargs: dict[str, Any]) -> Any:
+    """The task's action space (one env made and closed)."""
     import gymnasium as gym
 
     import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids)
 
-    warnings.warn("evaluate(policy, ...) is deprecated; use evaluate_agent(BCAgent...)", DeprecationWarning, 2)
-    assert policy.action_dim == action_dim * protocol.chunk
-    probe = gym.make(env_id, **env_kwargs)
-    space = probe.action_space
-    probe.close()
-    agent = BCAgent.create(policy, env_id=env_id, env_kwargs=env_kwargs, encoder=encoder, chunk=protocol.chunk,
-                           pipeline={**protocol.pipeline_options(), "dtype": dtype}, action_space=space)  # fmt: skip
-    episodes = protocol.eval_episodes if episodes is None else episodes
-    return evaluate_agent(agent, episodes=episodes, num_envs=num_envs, horizon=protocol.horizon)
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        return env.action_space
+    finally:
+        env.close()
 
 
 def _rollout(agent: BCAgent, envs: Any, obs: Any, info: dict[str, Any], horizon: int) -> list[dict[str, Any]]:

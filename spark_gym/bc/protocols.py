@@ -16,12 +16,24 @@ from __future__ import annotations
 import dataclasses
 import difflib
 from dataclasses import dataclass
+from typing import Any
 
 ACTIVATIONS = ("relu", "tanh")
 CRITERIA = ("last", "any", "score")
 PAPER_CROP = 224 / 256  # CortexBench and R3M: render 256, resize 256, centre-crop 224
 R3M_KITCHEN_CAMERAS = ("left_cap2", "right_cap2")  # R3M's Kitchen views, averaged (spark_gym.envs.kitchen)
 SUITES = ("Meta-World", "Kitchen", "DeepMind Control")
+
+
+def check_cameras(cameras: Any, argument: str, none_means: str) -> tuple[str, ...] | None:
+    """A list of distinct camera names as a tuple (``None`` passes), or ``ValueError`` naming ``argument``."""
+    if cameras is None:
+        return None
+    if isinstance(cameras, str) or not cameras or not all(isinstance(c, str) and c for c in cameras):
+        raise ValueError(f"{argument}={cameras!r}: give a tuple of camera names, {none_means}")
+    if len(set(cameras)) != len(cameras):
+        raise ValueError(f"{argument}={cameras!r} names a camera twice")
+    return tuple(cameras)
 
 
 @dataclass
@@ -84,12 +96,7 @@ class BCProtocol:
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)
         self.seeds = tuple(int(s) for s in self.seeds)
-        if self.cameras is not None:
-            self.cameras = tuple(self.cameras)
-            if not self.cameras or not all(isinstance(c, str) and c for c in self.cameras):
-                raise ValueError(f"BCProtocol.cameras={self.cameras!r}: give camera names, or None for `camera` alone")
-            if len(set(self.cameras)) != len(self.cameras):
-                raise ValueError(f"BCProtocol.cameras={self.cameras!r} names a camera twice")
+        self.cameras = check_cameras(self.cameras, "BCProtocol.cameras", "or None for `camera` alone")
         for name in ("demos", "image_size", "frame_stack", "batch_size", "eval_every", "eval_episodes", "chunk"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:

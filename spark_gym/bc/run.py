@@ -17,7 +17,7 @@ import torch
 
 from .agent import BCAgent
 from .dataset import cached_features, training_arrays
-from .evaluate import EvalResult, evaluate_agent
+from .evaluate import EvalResult, action_space_of, evaluate_agent
 from .policy import BCPolicy
 from .protocols import BCProtocol
 
@@ -231,7 +231,7 @@ def run_bc(
     template = BCAgent.create(
         BCPolicy(x.shape[1], y.shape[1], protocol.hidden, protocol.activation, protocol.batchnorm), env_id=env_id,
         env_kwargs=env_kwargs, encoder=loaded, pipeline=protocol.pipeline_options(), chunk=protocol.chunk,
-        action_space=_action_space(env_id, env_kwargs), protocol=asdict(protocol),
+        action_space=action_space_of(env_id, env_kwargs), protocol=asdict(protocol),
         centre_crop=None if loaded is None else protocol.centre_crop,
     )  # fmt: skip
     out = Path(out_dir)
@@ -298,19 +298,6 @@ def _train_seeds(
         if bar is not None:
             bar.close()
     return seeds, agents
-
-
-def _action_space(env_id: str, env_kwargs: dict[str, Any]) -> Any:
-    """The task's action space (one env made and closed, its renderer off)."""
-    import gymnasium as gym
-
-    import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids)
-
-    env = gym.make(env_id, **env_kwargs)
-    try:
-        return env.action_space
-    finally:
-        env.close()
 
 
 def _bar(enabled: bool, total: int, name: str) -> Any:

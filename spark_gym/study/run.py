@@ -106,14 +106,10 @@ class StudyConfig:
             raise ValueError(f"StudyConfig.conditions={self.conditions!r}: use some of {CONDITIONS}")
         if len(set(self.conditions)) != len(self.conditions):
             raise ValueError(f"StudyConfig.conditions={self.conditions!r} repeats a condition")
+        from spark_gym.bc.protocols import check_cameras
         from spark_gym.envs.rendering import RENDER_QUALITIES
 
-        if self.cameras is not None and (
-            isinstance(self.cameras, str) or not self.cameras or not all(isinstance(c, str) and c for c in self.cameras)
-        ):
-            raise ValueError(f"StudyConfig.cameras={self.cameras!r}: give a tuple of camera names, or None")
-        if self.cameras is not None and len(set(self.cameras)) != len(self.cameras):
-            raise ValueError(f"StudyConfig.cameras={self.cameras!r} names a camera twice")
+        check_cameras(self.cameras, "StudyConfig.cameras", "or None")
 
         if self.render_quality not in RENDER_QUALITIES:
             raise ValueError(f"StudyConfig.render_quality={self.render_quality!r}: use one of {RENDER_QUALITIES}")
