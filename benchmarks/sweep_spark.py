@@ -100,26 +100,49 @@ def study(cfg: StudyConfig) -> dict:
     return record
 
 
+# Arguments that do not change a setting's numbers: a row published under other values of these is reused.
+NOT_RESULTS = ("threads", "out_dir", "publish")
+
+
+def published_rows(args: Args) -> dict[str, dict]:
+    """Rows of ``benchmarks/results/sweep_spark.json`` measured under the same arguments, by setting name, so a
+    sweep spread over several sessions (whose run folders are gone) measures each setting once."""
+    path = RESULTS / "sweep_spark.json"
+    if not args.publish or not path.exists():
+        return {}
+    summary = json.loads(path.read_text())
+    ours = {k: v for k, v in json.loads(json.dumps(asdict(args))).items() if k not in NOT_RESULTS}
+    theirs = {k: v for k, v in summary["args"].items() if k not in NOT_RESULTS}
+    if ours != theirs:
+        return {}
+    return {name(row["setting"]): row for row in summary["settings"]}
+
+
 def main(args: Args) -> dict:
     root = Path(args.out_dir)
     base = base_config(args, root / "baseline")
     baseline = study(base)
-    rows = []
-    for setting in settings(args):
-        folder = root / name(setting)
-        link_inputs(root / "baseline", folder)
-        post = replace(base.post, **setting)
-        record = study(replace(base, conditions=("spark",), post=post, out_dir=str(folder)))
-        runs = baseline["runs"] + record["runs"]
-        stats = suite_intervals(runs)
-        probe = [p["r2"] for p in record["probe"]]
-        rows.append({"setting": setting, **stats["spark"], "probe_r2": sum(probe) / len(probe)})
     base_probe = [p["r2"] for p in baseline["probe"]]
     summary = {
         "args": asdict(args),
         "baseline": {**suite_intervals(baseline["runs"])["baseline"], "probe_r2": sum(base_probe) / len(base_probe)},
-        "settings": rows,
+        "settings": [],
+        "settings_planned": len(settings(args)),
     }
+    done = published_rows(args)
+    for setting in settings(args):
+        if name(setting) in done:
+            summary["settings"].append(done[name(setting)])
+            continue
+        folder = root / name(setting)
+        link_inputs(root / "baseline", folder)
+        post = replace(base.post, **setting)
+        record = study(replace(base, conditions=("spark",), post=post, out_dir=str(folder)))
+        stats = suite_intervals(baseline["runs"] + record["runs"])
+        probe = [p["r2"] for p in record["probe"]]
+        summary["settings"].append({"setting": setting, **stats["spark"], "probe_r2": sum(probe) / len(probe)})
+        if args.publish:  # after every setting: a sweep stopped by the end of a session keeps what it measured
+            publish(summary)
     if args.publish:
         publish(summary)
     return summary
@@ -150,6 +173,9 @@ def publish(summary: dict) -> None:
     for row in summary["settings"]:
         knobs = ", ".join(f"{k} {v}" for k, v in row["setting"].items())
         lines.append(f"| {knobs} | {cells(row)} |")
+    done, planned = len(summary["settings"]), summary.get("settings_planned", len(summary["settings"]))
+    if done < planned:
+        lines += ["", f"Partial: {done} of {planned} settings measured so far (a rerun continues)."]
     (RESULTS / "sweep_spark.md").write_text("\n".join(lines) + "\n")
     (RESULTS / "sweep_spark.json").write_text(json.dumps(summary, indent=1))
     print(f"wrote {RESULTS / 'sweep_spark.md'} and .json")

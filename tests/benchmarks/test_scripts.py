@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -259,6 +260,14 @@ def test_sweep_spark_runs_settings_against_one_baseline(tmp_path, monkeypatch):
     assert (
         "| frozen baseline |" in text and "| alpha 0.5, lr 0.001, trainable all, steps 2, visible_ratio 0.25 |" in text
     )
+    # A later session (its run folders gone) measures only what the published file lacks.
+    published = json.loads((tmp_path / "results" / "sweep_spark.json").read_text())
+    published["settings"] = published["settings"][:1]
+    (tmp_path / "results" / "sweep_spark.json").write_text(json.dumps(published))
+    again = sweep_spark.main(replace(args, out_dir=str(tmp_path / "later"), threads=1))
+    assert again["settings"][0] == summary["settings"][0]
+    assert not (tmp_path / "later" / "alpha=1.0_lr=0.001_trainable=all_steps=2_visible_ratio=0.25").exists()
+    assert (tmp_path / "later" / "alpha=0.5_lr=0.001_trainable=all_steps=2_visible_ratio=0.25").is_dir()
 
 
 def test_paper_profiles():
