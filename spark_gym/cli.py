@@ -1,21 +1,37 @@
-"""The ``spark-gym`` command. Subcommands: ``encoders``, ``envs``, ``quickstart``, ``features``, ``probe``, ``train``,
-``demos``, ``bc``."""
+"""The ``spark-gym`` command: one tyro app whose subcommands are functions (tyro parses their signatures and
+docstrings). A command either is a library function whose arguments are the command's flags (``demos collect`` is
+``collect_demos``) or takes the library's config dataclass whole (``train`` takes ``SparkConfig``, ``quickstart``
+``QuickstartConfig``, ``bc`` a ``BCProtocol``). Subcommands: ``encoders``, ``envs``, ``quickstart``, ``features``,
+``probe``, ``train``, ``demos <collect|render|info|export-minari|import-minari|import-lerobot>``, ``bc``."""
 
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+from tyro.conf import OmitArgPrefixes
+
+from .errors import run_command
+from .features_demo import FeaturesConfig
+from .quickstart import QuickstartConfig
+
+if TYPE_CHECKING:
+    from tyro.extras import SubcommandApp
+
+DESCRIPTION = (
+    "Vision foundation models as compact features for robot control. Add --debug to see the traceback behind an error."
+)
 
 
-@dataclass
-class EncodersCommand:
-    """List the encoder presets."""
+def encoders(pretrained: bool | None = None) -> None:
+    """List the encoder presets.
 
-    pretrained: bool | None = None
-    """Only presets with trained weights, Hub or shipped (True), or only random ones (False); all by default."""
-
-
-def list_presets(cmd: EncodersCommand) -> None:
+    Args:
+        pretrained: only presets with trained weights, Hub or shipped (True), or only random ones (False); all by
+            default.
+    """
     from rich.console import Console
     from rich.table import Table
 
@@ -24,7 +40,7 @@ def list_presets(cmd: EncodersCommand) -> None:
     table = Table(title="spark-gym encoder presets")
     for column in ("name", "family", "D", "patch", "input px", "weights", "description"):
         table.add_column(column)
-    for name in list_encoders(pretrained=cmd.pretrained):
+    for name in list_encoders(pretrained=pretrained):
         p = PRESETS[name]
         weights = (
             f"hf:{p.hub_id}" if p.hub_id else f"shipped: {p.weights_dir}" if p.weights else f"random (seed {p.seed})"
@@ -35,15 +51,12 @@ def list_presets(cmd: EncodersCommand) -> None:
     Console(width=200).print(table)
 
 
-@dataclass
-class EnvsCommand:
-    """List the registered SparkGym/* environment ids."""
+def envs(paper_only: bool = False) -> None:
+    """List the registered SparkGym/* environment ids.
 
-    paper_only: bool = False
-    """Only the paper's 15 tasks."""
-
-
-def list_envs(cmd: EnvsCommand) -> None:
+    Args:
+        paper_only: only the paper's 15 tasks.
+    """
     from rich.console import Console
     from rich.table import Table
 
@@ -53,131 +66,97 @@ def list_envs(cmd: EnvsCommand) -> None:
     for column in ("id", "suite", "observation", "proprio", "camera", "horizon", "paper"):
         table.add_column(column)
     for row in ENV_TABLE:
-        if cmd.paper_only and not row.paper:
+        if paper_only and not row.paper:
             continue
-        table.add_row(
-            row.env_id,
-            row.suite,
-            row.observation,
-            str(row.proprio_dim),
-            row.camera,
-            str(row.horizon),
-            "yes" if row.paper else "",
-        )
+        cells = (row.env_id, row.suite, row.observation, str(row.proprio_dim), row.camera, str(row.horizon))
+        table.add_row(*cells, "yes" if row.paper else "")
     Console(width=160).print(table)
 
 
-@dataclass
-class ProbeCommand:
-    """Ridge R^2 from CLS features to the true state on held-out demo episodes, per encoder."""
+def quickstart(config: Annotated[QuickstartConfig, OmitArgPrefixes]) -> None:
+    """Demos -> SPARK post-training -> BC with the baseline vs the SPARK encoder (about 12 minutes on 2 CPU cores).
 
-    demos: tuple[str, ...]
-    """Demo files (``spark-gym demos collect``)."""
-    encoders: tuple[str, ...] = ("vit-mini-random",)
-    """Encoders to compare: presets, ``hf:<id>`` or saved directories (e.g. a post-training run's ``encoder/``)."""
-    camera: str | None = None
-    """View (default: each file's camera)."""
-    size: int | None = None
-    """Frame side, pixels (default: each file's image size)."""
-    holdout: float = 0.2
-    """Share of each file's episodes held out for scoring."""
-    out: str | None = None
-    """Also write the results as JSON here."""
+    Args:
+        config: the main job's settings.
+    """
+    from .quickstart import run
+
+    run(config)
 
 
-def run_probe(cmd: ProbeCommand) -> None:
+def features(config: Annotated[FeaturesConfig, OmitArgPrefixes]) -> None:
+    """Roll out a registered env through the SPARK wrapper and report the features and their speed.
+
+    Args:
+        config: env, encoder and rollout settings.
+    """
+    from .features_demo import run
+
+    run(config)
+
+
+def probe(
+    demos: tuple[str, ...],
+    encoders: tuple[str, ...] = ("vit-mini-random",),
+    camera: str | None = None,
+    size: int | None = None,
+    holdout: float = 0.2,
+    out: str | None = None,
+) -> None:
+    """Ridge R^2 from CLS features to the true state on held-out demo episodes, per encoder.
+
+    Args:
+        demos: demo files (``spark-gym demos collect``).
+        encoders: encoders to compare: presets, ``hf:<id>`` or saved directories (e.g. a post-training run's
+            ``encoder/``).
+        camera: view (default: each file's camera).
+        size: frame side, pixels (default: each file's image size).
+        holdout: share of each file's episodes held out for scoring.
+        out: also write the results as JSON here.
+    """
     import json
-    from pathlib import Path
 
     from .probe import print_probe_table, probe_demos
 
     results = []
-    for demos in cmd.demos:
-        results += probe_demos(demos, list(cmd.encoders), camera=cmd.camera, image_size=cmd.size, holdout=cmd.holdout)
+    for file in demos:
+        results += probe_demos(file, list(encoders), camera=camera, image_size=size, holdout=holdout)
     print_probe_table(results)
-    if cmd.out:
-        Path(cmd.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(cmd.out).write_text(json.dumps([r.to_dict() for r in results], indent=1))
-        print(f"wrote {cmd.out}")
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(json.dumps([r.to_dict() for r in results], indent=1))
+        print(f"wrote {out}")
 
 
-@dataclass
-class TrainHelp:
-    """SPARK post-training (and the Table 4 objectives) on video: spark-gym train --help."""
+def build_app(args: Sequence[str]) -> SubcommandApp:
+    """Every subcommand of ``spark-gym``. ``args`` matter to ``bc`` alone: its protocol's defaults are the preset
+    that ``--preset`` and the demo file's suite name (:func:`spark_gym.bc.cli.bc_command`)."""
+    from tyro.extras import SubcommandApp
 
+    from .bc.cli import bc_command
+    from .demos.cli import demos_app
+    from .trainer.cli import train_command
 
-@dataclass
-class DemosHelp:
-    """Expert demos: collect, render, info, Minari and LeRobot import/export: spark-gym demos --help."""
-
-
-@dataclass
-class BCHelp:
-    """Behaviour cloning on frozen features of one demo file: spark-gym bc --help."""
+    app = SubcommandApp()
+    for command in (encoders, envs, quickstart, features, probe):
+        app.command(command, name=command.__name__)
+    app.command(train_command, name="train")
+    app.command(demos_app(), name="demos", help="Expert demos: collect, re-render, inspect, Minari/LeRobot interop.")
+    app.command(bc_command(list(args[1:]) if args[:1] == ["bc"] else []), name="bc")
+    return app
 
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``spark-gym`` console script. ``--debug`` anywhere shows tracebacks behind errors."""
-    import os
-
-    import tyro
-
-    from .errors import DEBUG_ENV, one_line_errors
-    from .features_demo import FeaturesConfig
-    from .features_demo import run as run_features
-    from .quickstart import QuickstartConfig, run
-
     args = list(sys.argv[1:] if argv is None else argv)
-    if "--debug" in args:
-        args.remove("--debug")
-        os.environ[DEBUG_ENV] = "1"
-    if args[:1] == ["train"]:  # its own flat CLI over SparkConfig (torchrun runs python -m spark_gym.trainer)
-        from .trainer.cli import main as train_main
+    words = [a for a in args if a != "--debug"]
+    if words[:1] == ["bc"]:
+        from .bc.cli import bc_args
 
-        train_main(args[1:])
-        return
-    if args[:1] == ["demos"]:  # its own subcommands (collect, render, info, Minari export/import)
-        from .demos.cli import main as demos_main
-
-        demos_main(args[1:])
-        return
-    if args[:1] == ["bc"]:  # behaviour cloning on one demo file
-        from .bc.cli import main as bc_main
-
-        bc_main(args[1:])
-        return
-    command = tyro.extras.subcommand_cli_from_dict(
-        {
-            "encoders": EncodersCommand,
-            "envs": EnvsCommand,
-            "quickstart": QuickstartConfig,
-            "features": FeaturesConfig,
-            "probe": ProbeCommand,
-            # Listed for --help; they take their own flags and are dispatched above.
-            "train": TrainHelp,
-            "demos": DemosHelp,
-            "bc": BCHelp,
-        },
-        args=args,
-        prog="spark-gym",
-        description="Vision foundation models as compact features for robot control. "
-        "Add --debug to see the traceback behind an error.",
-    )
-    if isinstance(command, EncodersCommand):
-        list_presets(command)
-    elif isinstance(command, EnvsCommand):
-        list_envs(command)
-    elif isinstance(command, FeaturesConfig):
-        import gymnasium
-
-        with one_line_errors("spark-gym features", also=(gymnasium.error.Error,)):  # an unknown env id
-            run_features(command)
-    elif isinstance(command, ProbeCommand):
-        with one_line_errors("spark-gym probe"):
-            run_probe(command)
-    else:
-        with one_line_errors("spark-gym quickstart"):
-            run(command)
+        words = bc_args(words)
+    name = f"spark-gym {words[0]}" if words and not words[0].startswith("-") else "spark-gym"
+    debug = ["--debug"] if "--debug" in args else []
+    run_command(build_app(words), [*words, *debug], prog="spark-gym", name=name, description=DESCRIPTION)
 
 
 if __name__ == "__main__":

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from typing import Any
 
 
 class DependencyNotInstalled(ImportError):
@@ -48,10 +49,19 @@ def one_line_errors(command: str, also: tuple[type[BaseException], ...] = ()) ->
 
     try:
         yield
-    except USER_ERRORS + also as exc:
-        if os.environ.get(DEBUG_ENV) == "1":
+    except Exception as exc:
+        if not _is_user_error(exc, also) or os.environ.get(DEBUG_ENV) == "1":
             raise
         raise SystemExit(f"{command}: error: {exc}") from exc
+
+
+def _is_user_error(exc: BaseException, also: tuple[type[BaseException], ...]) -> bool:
+    import sys
+
+    # An unknown env id raises gymnasium's own error type; gymnasium is looked up, never imported, here.
+    gymnasium = sys.modules.get("gymnasium")
+    gym_errors = (gymnasium.error.Error,) if gymnasium is not None else ()
+    return isinstance(exc, USER_ERRORS + also + gym_errors)
 
 
 def show_status_lines() -> None:
@@ -61,3 +71,30 @@ def show_status_lines() -> None:
 
     logging.basicConfig(format="%(message)s")
     logging.getLogger("spark_gym").setLevel(logging.INFO)
+
+
+def run_command(command: Any, args: Sequence[str], prog: str, name: str, description: str | None = None) -> Any:
+    """Parse ``args`` for ``command`` (a tyro ``SubcommandApp`` or one function) and run it: bad input exits with
+    the one-line error ``<name>: error: ...`` (status 1, no traceback unless ``--debug``); a returned path is
+    printed as ``wrote <path>``."""
+    import os
+
+    import tyro
+
+    args = list(args)
+    if "--debug" in args:
+        args.remove("--debug")
+        os.environ[DEBUG_ENV] = "1"
+    show_status_lines()
+    # A demo whose simulator fails to step or render raises RuntimeError: bad input there, a bug elsewhere.
+    also = (RuntimeError,) if name.endswith(" demos") else ()
+    with one_line_errors(name, also=also):
+        if isinstance(command, tyro.extras.SubcommandApp):
+            result = command.cli(prog=prog, description=description, args=args)
+        else:
+            result = tyro.cli(command, prog=prog, description=description, args=args)
+    from pathlib import Path
+
+    if isinstance(result, Path):
+        print(f"wrote {result}")
+    return result

@@ -121,7 +121,7 @@ def test_wheel_installs_wrappers_as_a_subpackage(wheel):
     assert "spark_gym/wrappers/__init__.py" in names
     assert "spark_gym/wrappers/observation.py" in names
     assert "spark_gym/encoders/loading.py" in names
-    assert "spark_gym/envs/metaworld.py" in names and "spark_gym/trainer/train.py" in names
+    assert "spark_gym/envs/metaworld.py" in names and "spark_gym/trainer/loop.py" in names
     assert "spark_gym/py.typed" in names
     for shipped in ("model.safetensors", "config.json", "spark_encoder.json", "card.json", "README.md"):
         assert f"spark_gym/encoders/weights/vit-mini-sim/{shipped}" in names, shipped

@@ -29,7 +29,7 @@ from results_io import write_results
 
 from spark_gym.encoders import load_encoder
 from spark_gym.trainer import SparkConfig, SparkLossConfig, build_model
-from spark_gym.trainer.train import build_optimizer, build_scheduler
+from spark_gym.trainer.loop import build_optimizer, build_scheduler
 
 # Dense (no sparsity) bf16 tensor-core peaks from NVIDIA's data sheets, TFLOP/s, matched against the device name.
 PEAK_BF16_TFLOPS = {"H200": 989.4, "H100 SXM": 989.4, "H100 NVL": 835.0, "H100 PCIe": 756.0, "H100": 989.4,

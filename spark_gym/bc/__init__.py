@@ -12,10 +12,26 @@ Example:
 
 from __future__ import annotations
 
-from .agent import AgentConfig, BCAgent
-from .evaluate import EvalResult, evaluate_agent
-from .protocols import PRESET_NAMES, BCProtocol, default_preset, preset
-from .run import BCResult, run_bc
+from typing import TYPE_CHECKING
+
+import lazy_loader
+
+if TYPE_CHECKING:
+    from .agent import AgentConfig, BCAgent
+    from .evaluate import EvalResult, evaluate_agent
+    from .protocols import PRESET_NAMES, BCProtocol, default_preset, preset
+    from .run import BCResult, run_bc
+
+# Loaded on first use (PEP 562, lazy_loader): the command line and the config modules need no torch.
+__getattr__, __dir__, _ = lazy_loader.attach(
+    __name__,
+    submod_attrs={
+        "agent": ["AgentConfig", "BCAgent"],
+        "evaluate": ["EvalResult", "evaluate_agent"],
+        "protocols": ["BCProtocol", "PRESET_NAMES", "default_preset", "preset"],
+        "run": ["BCResult", "run_bc"],
+    },
+)
 
 __all__ = [
     "PRESET_NAMES",

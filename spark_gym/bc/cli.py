@@ -1,97 +1,105 @@
-"""``spark-gym bc``: behaviour cloning on one demo file with a protocol preset and overrides."""
+"""``spark-gym bc``: behaviour cloning on one demo file, with a protocol preset (``BCProtocol``, taken whole:
+``--protocol.epochs 10 --protocol.seeds 1 2``) whose defaults the preset and the demo file's suite choose."""
 
 from __future__ import annotations
 
-import sys
-from dataclasses import dataclass
+import argparse
+import functools
+import logging
+from collections.abc import Callable
+
+from .protocols import BCProtocol, default_preset, preset
+
+log = logging.getLogger(__name__)
+
+# The flat flags of the release before BCProtocol was taken whole; accepted, with a warning, for one release.
+DEPRECATED_FLAGS = {
+    "--seeds": "--protocol.seeds",
+    "--epochs": "--protocol.epochs",
+    "--steps": "--protocol.steps",
+    "--eval-every": "--protocol.eval-every",
+    "--eval-episodes": "--protocol.eval-episodes",
+    "--num-demos": "--protocol.demos",
+    "--image-size": "--protocol.image-size",
+    "--centre-crop": "--protocol.centre-crop",
+    "--chunk": "--protocol.chunk",
+    "--horizon": "--protocol.horizon",
+}
+FALLBACK_PRESET = "cortexbench-metaworld"
 
 
-@dataclass
-class BCCommand:
-    """Behaviour cloning on frozen encoder features (or --oracle state) with online evaluation."""
+def bc(
+    demos: str,
+    protocol: BCProtocol,
+    preset: str = "auto",
+    env: str | None = None,
+    encoder: str = "vit-tiny-random",
+    oracle: bool = False,
+    out_dir: str = "runs/bc",
+    num_envs: int = 5,
+    device: str = "cpu",
+    cache_dir: str | None = None,
+    progress: bool = True,
+) -> None:
+    """Behaviour cloning on frozen encoder features (or --oracle state) with online evaluation.
 
-    demos: str
-    """A demo file (spark-gym demos collect)."""
-    env: str | None = None
-    """The task; must match the demos (default: the demos' env)."""
-    encoder: str = "vit-tiny-random"
-    """Encoder preset, hf:<id> or a saved directory (e.g. a SPARK run's encoder/)."""
-    oracle: bool = False
-    """Train on the simulator's low-dimensional state instead of pixels (the pipeline's ceiling)."""
-    preset: str = "auto"
-    """cortexbench-metaworld, cortexbench-dmc, r3m-kitchen, paper, or auto (the suite's standard one)."""
-    seeds: list[int] | None = None
-    """Override the preset's training seeds."""
-    epochs: int | None = None
-    steps: int | None = None
-    eval_every: int | None = None
-    eval_episodes: int | None = None
-    num_demos: int | None = None
-    """Demos to train on (default: the preset's)."""
-    image_size: int | None = None
-    """Side of the frames the encoder is given (default: the preset's, 224)."""
-    centre_crop: float | None = None
-    """Share of the rendered side kept (default: the preset's, 224 / 256: render 256, keep the central 224; 1 keeps
-    the whole frame)."""
-    chunk: int | None = None
-    """Action chunk length (1: none)."""
-    horizon: int | None = None
-    out_dir: str = "runs/bc"
-    num_envs: int = 5
-    device: str = "cpu"
-    cache_dir: str | None = None
-    progress: bool = True
-
-
-def run(cmd: BCCommand) -> None:
-    """Run the command and print its results table."""
-    from spark_gym.demos.storage import read_meta
-
-    from .protocols import default_preset, preset
+    Args:
+        demos: a demo file (``spark-gym demos collect``).
+        protocol: the protocol; its defaults are the preset's for the demo file's suite (shown here without
+            ``--demos``: cortexbench-metaworld's). Giving one of ``epochs`` / ``steps`` unsets the other.
+        preset: cortexbench-metaworld, cortexbench-dmc, r3m-kitchen, paper, or auto (the suite's standard one).
+        env: the task; must match the demos (default: the demos' env).
+        encoder: encoder preset, ``hf:<id>`` or a saved directory (e.g. a SPARK run's ``encoder/``).
+        oracle: train on the simulator's low-dimensional state instead of pixels (the pipeline's ceiling).
+        out_dir: where ``results.json``, ``curves.png`` and the agents go.
+        num_envs: envs per evaluation batch.
+        device: encoder device.
+        cache_dir: the feature cache folder.
+        progress: a progress bar over training.
+    """
     from .report import print_table
     from .run import run_bc
 
-    suite = read_meta(cmd.demos).suite
-    protocol = default_preset(suite) if cmd.preset == "auto" else preset(cmd.preset, suite)
-    overrides = {
-        "seeds": tuple(cmd.seeds) if cmd.seeds is not None else None,
-        "eval_every": cmd.eval_every,
-        "eval_episodes": cmd.eval_episodes,
-        "demos": cmd.num_demos,
-        "image_size": cmd.image_size,
-        "centre_crop": cmd.centre_crop,
-        "chunk": cmd.chunk,
-        "horizon": cmd.horizon,
-    }
-    changes = {k: v for k, v in overrides.items() if v is not None}
-    if cmd.epochs is not None:
-        changes.update(epochs=cmd.epochs, steps=None)
-    if cmd.steps is not None:
-        changes.update(steps=cmd.steps, epochs=None)
-    result = run_bc(
-        cmd.demos,
-        protocol.replace(**changes),
-        encoder=None if cmd.oracle else cmd.encoder,
-        env_id=cmd.env,
-        out_dir=cmd.out_dir,
-        num_envs=cmd.num_envs,
-        device=cmd.device,
-        cache_dir=cmd.cache_dir,
-        progress=cmd.progress,
-    )
+    preset_for(demos, preset)  # the protocol's defaults came from it: a bad name or file is reported here
+    result = run_bc(demos, protocol, encoder=None if oracle else encoder, env_id=env, out_dir=out_dir,
+                    num_envs=num_envs, device=device, cache_dir=cache_dir, progress=progress)  # fmt: skip
     print_table([result])
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Entry point of ``spark-gym bc``; bad input exits with a one-line error (status 1), no traceback."""
+def preset_for(demos: str, name: str) -> BCProtocol:
+    """The protocol preset ``name`` (``"auto"``: the suite's standard one) for the suite of the demo file."""
+    from spark_gym.demos.storage import read_meta
 
-    import tyro
+    suite = read_meta(demos).suite
+    return default_preset(suite) if name == "auto" else preset(name, suite)
 
-    from spark_gym.errors import one_line_errors
 
-    command = tyro.cli(BCCommand, args=sys.argv[1:] if argv is None else argv, prog="spark-gym bc")
-    from spark_gym.errors import show_status_lines
+def bc_args(args: list[str]) -> list[str]:
+    """``args`` of ``spark-gym bc`` with the deprecated flat protocol flags renamed (a warning names each)."""
+    out = []
+    for arg in args:
+        flag, eq, value = arg.partition("=")
+        if flag in DEPRECATED_FLAGS:
+            log.warning("spark-gym bc: %s is deprecated, use %s", flag, DEPRECATED_FLAGS[flag])
+            arg = DEPRECATED_FLAGS[flag] + eq + value
+        out.append(arg)
+    return out
 
-    show_status_lines()
-    with one_line_errors("spark-gym bc"):
-        run(command)
+
+def bc_command(args: list[str]) -> Callable[..., None]:
+    """:func:`bc` with the protocol defaults that ``args`` (``--demos``, ``--preset``) choose; without a readable
+    demo file or with an unknown preset, cortexbench-metaworld's (:func:`bc` then reports the bad input)."""
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser.add_argument("--demos")
+    parser.add_argument("--preset", default="auto")
+    known, _ = parser.parse_known_args(args)
+    try:
+        default = preset_for(known.demos, known.preset)
+    except (ValueError, OSError, TypeError, KeyError):
+        default = preset(FALLBACK_PRESET)
+    given = {arg.partition("=")[0] for arg in args}
+    if "--protocol.epochs" in given and "--protocol.steps" not in given:
+        default = default.replace(epochs=default.epochs or 1, steps=None)
+    elif "--protocol.steps" in given and "--protocol.epochs" not in given:
+        default = default.replace(steps=default.steps or 1, epochs=None)
+    return functools.partial(bc, protocol=default)

@@ -6,116 +6,96 @@ spark-gym demos info --demos demos/
 spark-gym demos export-minari --demos demos/Metaworld-assembly-v0.hdf5
 spark-gym demos import-minari --dataset spark-gym/metaworld-assembly/expert-v0 --out back.hdf5
 spark-gym demos import-lerobot --dataset ~/lerobot/pusht --out pusht.hdf5 --size 224
+
+``collect``, ``import-minari`` and ``import-lerobot`` are the library functions themselves (their arguments are the
+flags); ``render``, ``info`` and ``export-minari`` add what a command does beyond them (folders, a table, defaults
+read from the file).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from .collect import collect_demos
+from .lerobot_io import import_lerobot
+from .minari_io import import_minari
+
+if TYPE_CHECKING:
+    from tyro.extras import SubcommandApp
 
 
-@dataclass
-class CollectCommand:
-    """Collect expert demos of one registered task into <out>/<id without namespace>.hdf5."""
+def demos_app() -> SubcommandApp:
+    """The ``spark-gym demos`` subcommands."""
+    from tyro.extras import SubcommandApp
 
-    env: str
-    """Registered id, e.g. SparkGym/Metaworld-assembly-v0 (spark-gym envs lists them)."""
-    episodes: int = 25
-    """Demos to keep: successful ones where the task has success (Meta-World, Kitchen), any for DMC."""
-    out: str = "demos"
-    """Output folder (or an .hdf5 file path)."""
-    seed: int = 0
-    """Attempt i resets the env (and seeds the expert's noise) with seed + i."""
-    noise: float = 0.0
-    """Gaussian noise added to the expert's actions (std, action units)."""
-    image_size: int = 224
-    """The env's frame side, pixels (recorded; frames are stored only with --pixels)."""
-    camera: str | None = None
-    """The env's camera (default: the suite's protocol camera)."""
-    pixels: bool = False
-    """Also store the live frames; without them, render later with spark-gym demos render."""
-    workers: int | None = None
-    """Worker processes, one simulator each (default: one per core)."""
-    max_attempts: int | None = None
-    """Give up after this many episodes (default 4 x episodes)."""
-    overwrite: bool = False
-    """Replace an existing demo file."""
+    app = SubcommandApp()
+    app.command(functools.partial(collect_demos, progress=True), name="collect")
+    app.command(render, name="render")
+    app.command(info, name="info")
+    app.command(export_minari, name="export-minari")
+    app.command(import_minari, name="import-minari")
+    app.command(import_lerobot, name="import-lerobot")
+    return app
 
 
-@dataclass
-class RenderCommand:
-    """Render stored demos from a camera at a size (from the stored simulator states) into the file."""
+def render(
+    demos: str, camera: str | None = None, size: int | None = None, out: str | None = None, workers: int | None = None
+) -> None:
+    """Render stored demos from a camera at a size (from the stored simulator states) into the file.
 
-    demos: str
-    """A demo file, or a folder of them."""
-    camera: str | None = None
-    """Camera name (default: the file's camera)."""
-    size: int | None = None
-    """Frame side, pixels (default: the file's image size)."""
-    out: str | None = None
-    """Write a new file instead of updating the demo file (single files only)."""
-    workers: int | None = None
-    """Worker processes (default: one per core)."""
+    Args:
+        demos: a demo file, or a folder of them.
+        camera: camera name (default: the file's camera).
+        size: frame side, pixels (default: the file's image size).
+        out: write a new file instead of updating the demo file (single files only).
+        workers: worker processes (default: one per core).
+    """
+    from .render import demo_paths, render_demos
 
-
-@dataclass
-class InfoCommand:
-    """Summarise demo files: task, episodes, success, stored views."""
-
-    demos: str
-    """A demo file, or a folder of them."""
+    paths = demo_paths(demos)
+    if out is not None and len(paths) > 1:
+        raise ValueError(f"out={out!r} needs a single demo file; demos={demos!r} has {len(paths)}")
+    for path in paths:
+        print(f"wrote {render_demos(path, camera=camera, size=size, out=out, workers=workers, progress=True)}")
 
 
-@dataclass
-class ExportMinariCommand:
-    """Export a demo file as a Minari dataset (image observations, stored losslessly)."""
+def export_minari(
+    demos: str,
+    dataset_id: str | None = None,
+    camera: str | None = None,
+    size: int | None = None,
+    root: str | None = None,
+    author: str | None = None,
+) -> Path:
+    """Export a demo file as a Minari dataset (image observations, stored losslessly).
 
-    demos: str
-    """A demo file."""
-    dataset_id: str | None = None
-    """Minari id (default spark-gym/<task>/expert-v0)."""
-    camera: str | None = None
-    """Camera of the image observations (default: the stored or the file's camera)."""
-    size: int | None = None
-    """Their side, pixels (default: the stored or the file's size)."""
-    root: str | None = None
-    """Minari's datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari/datasets)."""
-    author: str | None = None
-    """Dataset author, recorded by Minari."""
+    Args:
+        demos: a demo file.
+        dataset_id: Minari id (default ``spark-gym/<task>/expert-v0``).
+        camera: camera of the image observations (default: the stored or the file's camera).
+        size: their side, pixels (default: the stored or the file's size).
+        root: Minari's datasets folder (default: ``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``).
+        author: dataset author, recorded by Minari.
+    """
+    from . import minari_io
 
+    view = None
+    if camera is not None or size is not None:
+        from .storage import read_meta
 
-@dataclass
-class ImportMinariCommand:
-    """Import a Minari dataset (an id or a folder) as a demo file."""
-
-    dataset: str
-    """Minari dataset id or folder."""
-    out: str
-    """The demo file to write (.hdf5)."""
-    root: str | None = None
-    """Minari's datasets folder (default: $MINARI_DATASETS_PATH or ~/.minari/datasets)."""
-    overwrite: bool = False
-    """Replace an existing demo file."""
-
-
-@dataclass
-class ImportLeRobotCommand:
-    """Import a local LeRobot dataset folder (format v2.0, v2.1 or v3.0) as a demo file."""
-
-    dataset: str
-    """The dataset folder (holding meta/info.json)."""
-    out: str
-    """The demo file to write (.hdf5)."""
-    cameras: tuple[str, ...] | None = None
-    """Camera keys or short names to import (default: all)."""
-    size: int | None = None
-    """Side of the square (centre-cropped) frames, pixels (default: each camera's shorter side)."""
-    env_id: str = ""
-    """The registered env the demos belong to, recorded in the file (default: none)."""
-    overwrite: bool = False
-    """Replace an existing demo file."""
+        meta = read_meta(demos)
+        view = (camera or meta.env_kwargs["camera"], size or int(meta.env_kwargs["image_size"]))
+    return minari_io.export_minari(demos, dataset_id, view=view, root=root, author=author)
 
 
 def info(demos: str) -> None:
+    """Summarise demo files: task, episodes, success, stored views.
+
+    Args:
+        demos: a demo file, or a folder of them.
+    """
     from rich.console import Console
     from rich.table import Table
 
@@ -138,112 +118,3 @@ def info(demos: str) -> None:
         row = (path.name, meta.env_id, meta.expert, str(kept), str(meta.episodes_tried), success, mean, views, states)
         table.add_row(*row)
     Console(width=200).print(table)
-
-
-def main(argv: list[str]) -> None:
-    """Entry point of ``spark-gym demos``; bad input exits with a one-line error (status 1), no traceback."""
-
-    from spark_gym.errors import show_status_lines
-
-    from ..errors import one_line_errors
-
-    show_status_lines()
-    with one_line_errors("spark-gym demos", also=(RuntimeError,)):
-        run(argv)
-
-
-def run(argv: list[str]) -> None:
-    """Parse ``argv`` and run the command (errors propagate)."""
-    import tyro
-
-    command = tyro.extras.subcommand_cli_from_dict(
-        {
-            "collect": CollectCommand,
-            "render": RenderCommand,
-            "info": InfoCommand,
-            "export-minari": ExportMinariCommand,
-            "import-minari": ImportMinariCommand,
-            "import-lerobot": ImportLeRobotCommand,
-        },
-        args=argv,
-        prog="spark-gym demos",
-        description="Expert demonstrations: collect, re-render from stored states, inspect, Minari/LeRobot interop.",
-    )
-    if isinstance(command, CollectCommand):
-        run_collect(command)
-    elif isinstance(command, RenderCommand):
-        run_render(command)
-    elif isinstance(command, InfoCommand):
-        info(command.demos)
-    elif isinstance(command, ExportMinariCommand):
-        run_export_minari(command)
-    elif isinstance(command, ImportLeRobotCommand):
-        run_import_lerobot(command)
-    else:
-        run_import_minari(command)
-
-
-def run_collect(command: CollectCommand) -> None:
-    """``spark-gym demos collect``: one demo file, with a progress bar; prints its path."""
-    from .collect import collect_demos
-
-    path = collect_demos(
-        command.env,
-        episodes=command.episodes,
-        out=command.out,
-        seed=command.seed,
-        noise=command.noise,
-        image_size=command.image_size,
-        camera=command.camera,
-        pixels=command.pixels,
-        workers=command.workers,
-        max_attempts=command.max_attempts,
-        overwrite=command.overwrite,
-        progress=True,
-    )
-    print(f"wrote {path}")
-
-
-def run_render(command: RenderCommand) -> None:
-    """``spark-gym demos render``: each demo file's view, with a progress bar; prints each path written."""
-    from .render import demo_paths, render_demos
-
-    paths = demo_paths(command.demos)
-    if command.out is not None and len(paths) > 1:
-        raise ValueError(f"out={command.out!r} needs a single demo file; demos={command.demos!r} has {len(paths)}")
-    for path in paths:
-        written = render_demos(
-            path, camera=command.camera, size=command.size, out=command.out, workers=command.workers, progress=True
-        )
-        print(f"wrote {written}")
-
-
-def run_export_minari(command: ExportMinariCommand) -> None:
-    """``spark-gym demos export-minari``; prints the dataset folder."""
-    from .minari_io import export_minari
-
-    view = None
-    if command.camera is not None or command.size is not None:
-        from .storage import read_meta
-
-        meta = read_meta(command.demos)
-        view = (command.camera or meta.env_kwargs["camera"], command.size or int(meta.env_kwargs["image_size"]))
-    folder = export_minari(command.demos, command.dataset_id, view=view, root=command.root, author=command.author)
-    print(f"wrote {folder}")
-
-
-def run_import_lerobot(command: ImportLeRobotCommand) -> None:
-    """``spark-gym demos import-lerobot``; prints the demo file's path."""
-    from .lerobot_io import import_lerobot
-
-    cameras = None if command.cameras is None else list(command.cameras)
-    path = import_lerobot(command.dataset, command.out, cameras=cameras, size=command.size, env_id=command.env_id,
-                          overwrite=command.overwrite)  # fmt: skip
-    print(f"wrote {path}")
-
-
-def run_import_minari(command: ImportMinariCommand) -> None:
-    """``spark-gym demos import-minari``; prints the demo file's path."""
-    from .minari_io import import_minari
-
-    print(f"wrote {import_minari(command.dataset, command.out, root=command.root, overwrite=command.overwrite)}")

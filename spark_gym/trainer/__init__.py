@@ -15,12 +15,30 @@ This subpackage imports torch, numpy and ``spark_gym.encoders`` only (no gymnasi
 
 from __future__ import annotations
 
-from .baselines import MAEModel, SiamMAEModel
-from .config import OBJECTIVES, SparkConfig, SparkLossConfig
-from .factory import build_model
-from .model import SparkModel
-from .sources import register_source
-from .train import TrainResult, train
+from typing import TYPE_CHECKING
+
+import lazy_loader
+
+if TYPE_CHECKING:
+    from .baselines import MAEModel, SiamMAEModel
+    from .config import OBJECTIVES, SparkConfig, SparkLossConfig
+    from .factory import build_model
+    from .loop import TrainResult, train
+    from .model import SparkModel
+    from .sources import register_source
+
+# Loaded on first use (PEP 562, lazy_loader): the command line and the config modules need no torch.
+__getattr__, __dir__, _ = lazy_loader.attach(
+    __name__,
+    submod_attrs={
+        "baselines": ["MAEModel", "SiamMAEModel"],
+        "config": ["OBJECTIVES", "SparkConfig", "SparkLossConfig"],
+        "factory": ["build_model"],
+        "model": ["SparkModel"],
+        "sources": ["register_source"],
+        "loop": ["TrainResult", "train"],
+    },
+)
 
 __all__ = [
     "OBJECTIVES",

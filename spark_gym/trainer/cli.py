@@ -5,31 +5,29 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import dataclass, field
+from typing import Annotated
+
+from tyro.conf import OmitArgPrefixes
 
 from .config import SparkConfig
 
 
-@dataclass
-class TrainCommand:
+def train_command(config: Annotated[SparkConfig, OmitArgPrefixes], dry_run: bool = False) -> None:
     """Post-train an encoder with SPARK (L_DA + alpha * L_R), or a Table 6 baseline (--objective mae|siammae), or
     pretrain one from scratch with a Table 4 method (--objective dino|mocov3|simclr|mae|siammae from a *-random
-    preset), on videos, frame arrays or rollouts."""
+    preset), on videos, frame arrays or rollouts.
 
-    config: SparkConfig = field(default_factory=SparkConfig)
-    dry_run: bool = False
-    """Print the plan (parameter counts, FLOPs per pair, steps, data) and exit without training."""
+    Args:
+        config: the run (flat flags: no field name repeats across the nested configs).
+        dry_run: print the plan (parameter counts, FLOPs per pair, steps, data) and exit without training.
+    """
+    from .loop import init_distributed, train
 
-
-def run(command: TrainCommand) -> None:
-    from .train import init_distributed, train
-
-    cfg = command.config
-    if command.dry_run:
-        print(json.dumps(plan(cfg), indent=2))
+    if dry_run:
+        print(json.dumps(plan(config), indent=2))
         return
-    result = train(cfg)
-    if init_distributed(cfg.device).main:
+    result = train(config)
+    if init_distributed(config.device).main:
         last = result.history[-1] if result.history else {}
         print(
             json.dumps(
@@ -43,7 +41,7 @@ def plan(cfg: SparkConfig) -> dict:
     from spark_gym.encoders import load_encoder
 
     from .factory import build_model
-    from .train import Dist, build_data, steps_for_epochs
+    from .loop import Dist, build_data, steps_for_epochs
 
     model = build_model(load_encoder(cfg.encoder), cfg.objective, cfg.loss, cfg.ssl)
     dataset, step_plan = build_data(cfg, Dist())
@@ -65,12 +63,9 @@ def plan(cfg: SparkConfig) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    import tyro
+    """``python -m spark_gym.trainer`` (what ``torchrun`` runs per process): the same command as ``spark-gym
+    train``."""
+    from spark_gym.errors import run_command
 
     args = sys.argv[1:] if argv is None else argv
-    # Flat flags (--encoder, --data, --visible-ratio, --repeats ...): no field name repeats across the configs.
-    command = tyro.cli(TrainCommand, args=args, prog="spark-gym train", config=(tyro.conf.OmitArgPrefixes,))
-    from spark_gym.errors import one_line_errors
-
-    with one_line_errors("spark-gym train"):
-        run(command)
+    run_command(train_command, args, prog="python -m spark_gym.trainer", name="spark-gym train")

@@ -276,14 +276,34 @@ def test_bad_input(demos, tmp_path):
         tiny().replace(epoch=3)
 
 
+def test_cli_takes_the_protocol_whole_with_the_suites_defaults(demos, caplog):
+    from spark_gym.bc.cli import bc_args, bc_command
+
+    # The demo file's suite picks the defaults (Meta-World: CortexBench's); --preset another one.
+    assert bc_command(["--demos", str(demos)]).keywords["protocol"] == preset("cortexbench-metaworld")
+    r3m = bc_command(["--demos", str(demos), "--preset", "r3m-kitchen"]).keywords["protocol"]
+    assert r3m == preset("r3m-kitchen") and r3m.steps is not None and r3m.epochs is None
+    # Giving epochs to a step-based preset unsets steps (exactly one of them is set).
+    switched = bc_command(["--demos", str(demos), "--preset", "r3m-kitchen", "--protocol.epochs=7"])
+    assert switched.keywords["protocol"].steps is None and switched.keywords["protocol"].epochs is not None
+    # An unreadable file or unknown preset falls back to defaults; bc() itself then names the bad input.
+    assert bc_command(["--demos", "missing.hdf5"]).keywords["protocol"].name == "cortexbench-metaworld"
+    # The flat flags of the last release still work, each with a warning naming its new spelling.
+    with caplog.at_level("WARNING", logger="spark_gym.bc.cli"):
+        args = bc_args(["--demos", "d.hdf5", "--num-demos", "2", "--epochs=3", "--oracle"])
+    assert args == ["--demos", "d.hdf5", "--protocol.demos", "2", "--protocol.epochs=3", "--oracle"]
+    assert "--num-demos is deprecated, use --protocol.demos" in caplog.text
+
+
 def test_cli_runs_and_reports_bad_input_in_one_line(demos, tmp_path):
     import subprocess
     import sys
 
     base = [sys.executable, "-m", "spark_gym.cli", "bc", "--demos", str(demos)]
     out = subprocess.run(
-        [*base, "--oracle", "--epochs", "1", "--eval-every", "1", "--eval-episodes", "1", "--num-demos", "2",
-         "--horizon", "5", "--seeds", "3", "--image-size", "32", "--out-dir", str(tmp_path), "--no-progress"],
+        [*base, "--oracle", "--protocol.epochs", "1", "--protocol.eval-every", "1", "--protocol.eval-episodes", "1",
+         "--protocol.demos", "2", "--protocol.horizon", "5", "--protocol.seeds", "3", "--protocol.image-size", "32",
+         "--out-dir", str(tmp_path), "--no-progress"],
         capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]

@@ -124,7 +124,7 @@ def test_old_import_paths_name_the_same_objects():
     from spark_gym.trainer import config, data, distributed, loader, model, objective_config, sources, ssl
     from spark_gym.trainer import video as trainer_video
 
-    train = importlib.import_module("spark_gym.trainer.train")  # the package's `train` attribute is the function
+    train = importlib.import_module("spark_gym.trainer.loop")
 
     for name in trainer_video.__all__:
         assert getattr(trainer_video, name) is getattr(spark_gym.video, name)
