@@ -65,7 +65,8 @@ def test_stale_staging_of_dead_writers_is_removed_and_live_ones_kept(tmp_path):
 @pytest.mark.sim
 def test_two_demo_writers_for_one_path_keep_both_results(tmp_path):
     from spark_gym.demos.collect import collect_demos
-    from spark_gym.demos.storage import DemoFile, DemoWriter, read_meta
+    from spark_gym.demos.storage import DemoFile, read_meta
+    from spark_gym.demos.writer import DemoWriter
 
     source = collect_demos("SparkGym/Metaworld-reach-v0", episodes=2, out=tmp_path / "src", noise=0.1,
                            image_size=32, workers=1)  # fmt: skip

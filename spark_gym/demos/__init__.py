@@ -17,7 +17,8 @@ from .collect import collect_demos, expert_episode, replay_episode
 from .lerobot_io import import_lerobot
 from .minari_io import export_minari, import_minari
 from .render import make_render_env, render_demos, render_episode
-from .storage import FORMAT_VERSION, DemoFile, DemoMeta, DemoWriter, Episode, load_demos, read_meta, write_demos
+from .storage import FORMAT_VERSION, DemoFile, DemoMeta, Episode, load_demos, read_meta
+from .writer import DemoWriter, write_demos
 
 __all__ = [
     "FORMAT_VERSION",

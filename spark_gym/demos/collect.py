@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from .parallel import check_workers, on_release, ordered_map
-from .storage import DemoMeta, DemoWriter, Episode, check_writable_target, library_versions
+from .storage import DemoMeta, Episode, library_versions
+from .writer import DemoWriter, check_writable_target
 
 ATTEMPTS_FACTOR = 4
 """By default, give up once ``ATTEMPTS_FACTOR * episodes`` attempts have not produced enough successes."""

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..errors import require
 from .records import DemoMeta, Episode, View
-from .storage import DemoWriter, check_writable_target
+from .writer import DemoWriter, check_writable_target
 
 EXTRA = "lerobot"
 VERSIONS = ("v2.0", "v2.1", "v3.0")

@@ -28,7 +28,8 @@ import numpy as np
 
 from ..errors import require
 from .render import make_render_env, render_episode
-from .storage import DemoFile, DemoMeta, DemoWriter, Episode, View, check_writable_target
+from .storage import DemoFile, DemoMeta, Episode, View
+from .writer import DemoWriter, check_writable_target
 
 EXTRA = "demos"
 

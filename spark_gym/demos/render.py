@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from .parallel import check_workers, on_release, ordered_map
-from .storage import DemoFile, Episode, update_demos, write_pixels
+from .storage import DemoFile, Episode
+from .writer import update_demos, write_pixels
 
 
 def make_render_env(env_id: str, env_kwargs: dict[str, Any]) -> Any:

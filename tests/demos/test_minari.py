@@ -12,7 +12,8 @@ import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_
 from spark_gym.demos.collect import record_episode
 from spark_gym.demos.minari_io import default_dataset_id, export_minari, import_minari
 from spark_gym.demos.render import render_demos
-from spark_gym.demos.storage import DemoMeta, library_versions, load_demos, read_meta, write_demos
+from spark_gym.demos.storage import DemoMeta, library_versions, load_demos, read_meta
+from spark_gym.demos.writer import write_demos
 
 minari = pytest.importorskip("minari")
 pytestmark = pytest.mark.sim

@@ -10,7 +10,8 @@ import pytest
 import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.demos.collect import record_episode, replay_episode
 from spark_gym.demos.render import render_demos, render_episode
-from spark_gym.demos.storage import DemoMeta, load_demos, write_demos
+from spark_gym.demos.storage import DemoMeta, load_demos
+from spark_gym.demos.writer import write_demos
 
 pytestmark = pytest.mark.sim
 

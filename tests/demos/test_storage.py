@@ -9,19 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spark_gym.demos.storage import (
-    FORMAT_NAME,
-    FORMAT_VERSION,
-    DemoFile,
-    DemoMeta,
-    DemoWriter,
-    Episode,
-    check_writable_target,
-    load_demos,
-    read_meta,
-    update_demos,
-    write_demos,
-)
+from spark_gym.demos.storage import FORMAT_NAME, FORMAT_VERSION, DemoFile, DemoMeta, Episode, load_demos, read_meta
+from spark_gym.demos.writer import DemoWriter, check_writable_target, update_demos, write_demos
 
 h5py = pytest.importorskip("h5py")
 
@@ -143,7 +132,7 @@ def test_a_flipped_byte_anywhere_in_the_data_is_refused_never_loaded(tmp_path):
 
 
 def test_a_view_added_to_a_file_from_before_the_digests_keeps_every_view_readable(tmp_path):
-    from spark_gym.demos.storage import write_pixels
+    from spark_gym.demos.writer import write_pixels
 
     path = write_demos(tmp_path / "old.hdf5", make_meta(), [make_episode(0), make_episode(1)])
     with update_demos(path) as file:  # as written before views and digests were recorded

@@ -10,7 +10,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from spark_gym import video as video_module
+from spark_gym import video_decode
 from spark_gym.trainer.data import (
     ArrayClips,
     ClipReadError,
@@ -102,7 +102,7 @@ def test_read_is_frame_accurate(videos: Path, name: str, monkeypatch: pytest.Mon
             container.streams.video[0].codec_context.skip_frame = "NONREF"
             assert len(list(container.decode(video=0))) < len(sequential) / 2  # the skip path is exercised
     source.seek_gap_frames = 10
-    monkeypatch.setattr(video_module, "_SKIP_MARGIN_FRAMES", -1000)
+    monkeypatch.setattr(video_decode, "_SKIP_MARGIN_FRAMES", -1000)
     frames = [5, 40, last - 30, last]
     for image, wanted in zip(source.read(0, frames), frames, strict=True):
         np.testing.assert_array_equal(image, sequential[wanted])
