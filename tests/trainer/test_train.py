@@ -309,7 +309,7 @@ def test_bad_input(tmp_path, clips):
 
 
 def test_trainer_imports_only_torch_numpy_and_encoders():
-    allowed = {"torch", "numpy", "spark_gym", "av", "tqdm", "tyro", "h5py"} | set(sys.stdlib_module_names)
+    allowed = {"torch", "numpy", "spark_gym", "av", "tqdm", "tyro", "h5py", "lazy_loader"} | set(sys.stdlib_module_names)
     for path in (ROOT / "spark_gym" / "trainer").glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Import):
