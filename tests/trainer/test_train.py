@@ -309,7 +309,8 @@ def test_bad_input(tmp_path, clips):
 
 
 def test_trainer_imports_only_torch_numpy_and_encoders():
-    allowed = {"torch", "numpy", "spark_gym", "av", "tqdm", "tyro", "h5py", "lazy_loader"} | set(sys.stdlib_module_names)
+    third_party = {"torch", "numpy", "av", "tqdm", "tyro", "h5py", "lazy_loader"}
+    allowed = third_party | {"spark_gym"} | set(sys.stdlib_module_names)
     for path in (ROOT / "spark_gym" / "trainer").glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Import):
