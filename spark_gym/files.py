@@ -133,8 +133,12 @@ def replace_directory(staging: str | os.PathLike[str], target: str | os.PathLike
     """
     staging, target = Path(staging), Path(target)
     if not target.exists():
-        os.replace(staging, target)
-        return target
+        try:
+            os.replace(staging, target)
+            return target
+        except OSError as exc:  # another writer put a directory there since the check: swap with it instead
+            if exc.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+                raise
     if _exchange(staging, target):
         shutil.rmtree(staging, ignore_errors=True)  # now the old directory
         return target

@@ -3,7 +3,9 @@
 A checkpoint file appears complete or not at all: it is written to a temporary file in the same
 folder, flushed to disk, then renamed over its final name (``os.replace`` is atomic on POSIX). Its SHA-256 goes to
 ``<name>.sha256`` before that rename, so damage after the write (a truncated copy, a flipped byte) is found on
-resume: :func:`load_latest` names a damaged checkpoint and resumes from the newest good one.
+resume: :func:`load_latest` names a damaged checkpoint and resumes from the newest good one. Temporary names carry
+the writer's host and pid (:func:`spark_gym.files.staging_path`): the next write of a name removes the leftover of a
+writer that was killed writing it.
 
 These are the mechanism; what a run saves, when, and how it resumes is
 :class:`~spark_gym.trainer.checkpointer.Checkpointer`.
@@ -16,12 +18,13 @@ import logging
 import os
 import pickle
 import re
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from spark_gym.files import remove_stale_staging, staging_path
 
 LOG = logging.getLogger(__name__)
 
@@ -53,8 +56,15 @@ def file_digest(path: Path) -> str:
     return digest.hexdigest()
 
 
+def _new_staging(path: Path) -> tuple[int, Path]:
+    """A new temporary file beside ``path`` (open for writing, mode 0600), after removing dead writers' ones."""
+    remove_stale_staging(path)
+    tmp = staging_path(path)
+    return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600), tmp
+
+
 def _write_atomic(path: Path, write: Any) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _new_staging(path)
     try:
         with os.fdopen(fd, "wb") as fh:
             write(fh)
@@ -70,7 +80,7 @@ def save_atomic(state: dict[str, Any], path: Path) -> Path:
     """``torch.save(state)`` to ``path`` so that a crash mid-write never leaves a loadable partial file; its SHA-256
     is written beside it first (``digest_path``)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _new_staging(path)
     try:
         with os.fdopen(fd, "wb") as fh:
             torch.save(state, fh)
