@@ -46,6 +46,7 @@ class AgentConfig:
             ``None`` for the oracle.
         centre_crop: the CortexBench / R3M crop applied to the loaded encoder (``None``: none, or saved in the copy).
         encoder_sha256: the encoder's fingerprint (weights + preprocessing), checked when loading.
+        policy_sha256: SHA-256 of ``policy.safetensors``, checked when loading (``None`` in agents saved before).
         pipeline: ``FeaturePipeline`` options (``proprio_key``, ``frame_stack``, ``fusion``, ``dtype``).
         chunk: actions predicted per policy call (the queue's length).
         action_low, action_high: the env's action bounds; actions are clipped to them.
@@ -64,6 +65,7 @@ class AgentConfig:
     policy: dict[str, Any]
     centre_crop: float | None = None
     encoder_sha256: str | None = None
+    policy_sha256: str | None = None
     protocol: dict[str, Any] = field(default_factory=dict)
     version: int = FORMAT_VERSION
 
@@ -162,7 +164,7 @@ class BCAgent:
         from safetensors.torch import save_file
 
         from spark_gym.encoders import list_encoders
-        from spark_gym.files import remove_stale_staging, replace_directory, staging_path
+        from spark_gym.files import file_sha256, remove_stale_staging, replace_directory, staging_path
 
         target = Path(directory).absolute()
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -186,6 +188,7 @@ class BCAgent:
                     config = dataclasses.replace(config, encoder=str(Path(spec).absolute()))
             state = {k: v.detach().cpu().contiguous() for k, v in self.policy.state_dict().items()}
             save_file(state, staging / POLICY_FILE)
+            config = dataclasses.replace(config, policy_sha256=file_sha256(staging / POLICY_FILE))
             (staging / CONFIG_FILE).write_text(json.dumps(dataclasses.asdict(config), indent=1))
             replace_directory(staging, target)
         except BaseException:
@@ -199,11 +202,13 @@ class BCAgent:
 
         Raises:
             FileNotFoundError: not an agent directory.
-            ValueError: its encoder's weights differ from those it was trained with.
+            ValueError: a damaged file (``agent.json`` unreadable, ``policy.safetensors`` not matching its SHA-256
+                or unreadable), or its encoder's weights differ from those it was trained with.
         """
         from safetensors.torch import load_file
 
         from spark_gym.encoders import load_encoder
+        from spark_gym.files import file_sha256
 
         folder = Path(directory)
         if not (folder / CONFIG_FILE).is_file() or not (folder / POLICY_FILE).is_file():
@@ -211,9 +216,20 @@ class BCAgent:
                 f"{str(folder)!r} is not a BC agent directory (it needs {CONFIG_FILE} and {POLICY_FILE}); agents are "
                 "written by run_bc under <out_dir>/agents/ or by BCAgent.save"
             )
-        config = AgentConfig(**json.loads((folder / CONFIG_FILE).read_text()))
+        damaged = "is damaged (truncated or changed on disk); save the agent again or rerun its BC run"
+        try:
+            config = AgentConfig(**json.loads((folder / CONFIG_FILE).read_text()))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{str(folder / CONFIG_FILE)!r} {damaged} ({exc})") from exc
+        weights = folder / POLICY_FILE
+        if config.policy_sha256 is not None and file_sha256(weights) != config.policy_sha256:
+            raise ValueError(f"{str(weights)!r} does not match the SHA-256 recorded when it was saved: it {damaged}")
+        try:
+            state = load_file(weights)
+        except Exception as exc:  # safetensors' own error types (SafetensorError, OSError) on a broken file
+            raise ValueError(f"{str(weights)!r} {damaged} ({exc})") from exc
         policy = BCPolicy(**config.policy)
-        policy.load_state_dict(load_file(folder / POLICY_FILE))
+        policy.load_state_dict(state)
         encoder = None
         if config.encoder is not None:
             spec = folder / ENCODER_DIR if config.encoder == ENCODER_DIR else config.encoder

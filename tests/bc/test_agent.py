@@ -148,3 +148,29 @@ def test_for_frames_matches_a_registered_env_space():
     offline = FeaturePipeline.for_frames(ENCODER, 32, proprio_dim=4, frame_stack=3, fusion="flare")
     assert online.observation_space.shape == offline.observation_space.shape == (3 * 64 + 4,)
     assert online.options() == offline.options()
+
+
+def test_a_damaged_agent_directory_is_named_and_never_loaded(tmp_path):
+    saved = agent(None).save(tmp_path / "agent")
+    weights, config = saved / "policy.safetensors", saved / "agent.json"
+    stored = json.loads(config.read_text())
+    assert len(stored["policy_sha256"]) == 64
+    good = weights.read_bytes()
+    flipped = bytearray(good)
+    flipped[-5] ^= 0xFF  # a weight's byte: safetensors itself would load it silently
+    weights.write_bytes(bytes(flipped))
+    with pytest.raises(ValueError, match=r"policy\.safetensors' does not match the SHA-256.*save the agent again"):
+        BCAgent.load(saved)
+    weights.write_bytes(good[: len(good) // 2])
+    with pytest.raises(ValueError, match=r"policy\.safetensors' does not match the SHA-256"):
+        BCAgent.load(saved)
+    # An agent saved before digests were recorded: the truncated file is still named, in our error type.
+    config.write_text(json.dumps({**stored, "policy_sha256": None}))
+    with pytest.raises(ValueError, match=r"policy\.safetensors' is damaged"):
+        BCAgent.load(saved)
+    config.write_text(config.read_text()[:40])
+    with pytest.raises(ValueError, match=r"agent\.json' is damaged"):
+        BCAgent.load(saved)
+    weights.write_bytes(good)
+    config.write_text(json.dumps(stored))
+    assert torch.equal(BCAgent.load(saved).policy.net[0].weight, agent(None).policy.net[0].weight)
