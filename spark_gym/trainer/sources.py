@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import os
 import re
+import tokenize
 import zipfile
+import zlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -45,6 +47,9 @@ __all__ = [
 ]
 
 _HDF5_SUFFIXES = (".h5", ".hdf5")
+# What reading a damaged array file raises: the zip layer (a bad CRC-32, a cut archive), zlib inside a compressed
+# member, and numpy's header parser on garbage bytes (it tokenizes and evaluates the header's dict literal).
+_DAMAGED = (OSError, zipfile.BadZipFile, zlib.error, ValueError, EOFError, KeyError, SyntaxError, tokenize.TokenError)
 
 
 @runtime_checkable
@@ -209,7 +214,7 @@ class FrameArrays:
                     if "fps" in names:
                         with archive.open("fps.npy") as handle:
                             fps = np.lib.format.read_array(handle, allow_pickle=False)
-        except (OSError, zipfile.BadZipFile, ValueError, EOFError) as exc:
+        except _DAMAGED as exc:
             return f"cannot open {path}: {type(exc).__name__}: {exc}"
         if dtype is None:
             raise ValueError(f"{str(path)!r} has no array {self.key!r} (it holds {names}); pass key=... to pick one")
@@ -246,7 +251,7 @@ class FrameArrays:
                     return file[self.key][wanted][np.searchsorted(wanted, order)]
             with np.load(path, allow_pickle=False) as archive:
                 return archive[self.key][order]
-        except (OSError, zipfile.BadZipFile, ValueError, EOFError, KeyError) as exc:
+        except _DAMAGED as exc:
             raise ClipReadError(f"cannot read {path}: {type(exc).__name__}: {exc}") from exc
 
     def describe(self, index: int) -> str:

@@ -424,3 +424,19 @@ def test_train_reads_a_kinetics_folder(tmp_path: Path) -> None:
     result = train(cfg)
     assert len(result.history) == 1 and np.isfinite(result.history[0]["loss"])
     assert load_encoder(result.encoder_dir).provenance["data"] == [str(root)]
+
+
+@pytest.mark.parametrize("compressed", [False, True])
+def test_a_damaged_frame_array_is_named_never_read(tmp_path: Path, compressed: bool) -> None:
+    frames = np.stack([code_frame(i) for i in range(6)])
+    (np.savez_compressed if compressed else np.savez)(tmp_path / "clip.npz", frames=frames)
+    good = (tmp_path / "clip.npz").read_bytes()
+    flipped = bytearray(good)
+    flipped[len(good) // 2] ^= 0xFF  # inside the frames' data: the zip's CRC-32 catches it
+    (tmp_path / "clip.npz").write_bytes(bytes(flipped))
+    source = FrameArrays(tmp_path / "clip.npz")
+    with pytest.raises(ClipReadError, match=r"cannot (read|open) .*clip\.npz"):  # compressed: the header too
+        source.read(0, [0, 5])
+    (tmp_path / "clip.npz").write_bytes(good[: len(good) // 2])  # truncated: its header is unreadable
+    with pytest.raises(ClipReadError, match=r"cannot open .*clip\.npz"):
+        FrameArrays(tmp_path / "clip.npz").num_frames(0)
