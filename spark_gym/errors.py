@@ -31,6 +31,7 @@ USER_ERRORS: tuple[type[BaseException], ...] = (
     ValueError,
     TypeError,
     FileNotFoundError,
+    FileExistsError,
     DependencyNotInstalled,
     EncoderLoadError,
 )

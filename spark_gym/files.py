@@ -15,12 +15,15 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import errno
+import fcntl
 import glob
 import hashlib
 import os
 import shutil
 import socket
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 _AT_FDCWD = -100
@@ -147,3 +150,29 @@ def replace_directory(staging: str | os.PathLike[str], target: str | os.PathLike
     os.replace(staging, target)
     shutil.rmtree(retired, ignore_errors=True)
     return target
+
+
+@contextmanager
+def exclusive_folder(folder: str | os.PathLike[str], what: str) -> Iterator[Path]:
+    """Hold ``folder/.lock`` (``flock``) while the block runs, so two processes never write one folder at once. The
+    kernel drops the lock when the holder exits, kill -9 included, so a dead run never blocks the next one.
+
+    Raises:
+        FileExistsError: another live process holds it (named, with ``what`` it is doing).
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 256, 0).decode(errors="replace").strip() or "another process"
+            raise FileExistsError(
+                f"{str(folder)!r} is in use by {holder} ({what}); wait for it to finish or use another folder"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}".encode(), 0)
+        yield folder
+    finally:
+        os.close(fd)

@@ -26,6 +26,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from spark_gym.files import exclusive_folder
+
 from .checkpointer import Checkpointer
 from .config import SSL_OBJECTIVES, SparkConfig
 from .distributed import Dist, all_reduce_mean, barrier, init_distributed, process_device
@@ -226,16 +228,18 @@ def train(cfg: SparkConfig) -> TrainResult:
         cfg = dataclasses.replace(cfg, steps=steps_for_epochs(cfg.epochs, plan))
     scheduler = build_scheduler(optimizer, cfg)
     checkpointer = Checkpointer(out / "checkpoints", cfg, dist, model=model, optimizer=optimizer, scheduler=scheduler)
-    start, history = checkpointer.resume()
-    if dist.main:
-        cfg.write(out / "config.json")
-    train_step = TrainStep(model, optimizer, scheduler, cfg, dist, device)
-    with MetricLogger(out, cfg, dist, start=start, history=history) as logger:
-        batches = step_batches(dataset, plan, start, cfg)
-        do_train(cfg, train_step, batches, start=start, checkpointer=checkpointer, logger=logger)
-    if dist.main:
-        save_result(model, cfg, out, logger.history)
-    barrier(dist)  # no process returns before the result is written
+    # One run per folder: a second trainer on it would interleave checkpoints and logs (the main process writes).
+    with exclusive_folder(out, "a training run") if dist.main else contextlib.nullcontext():
+        start, history = checkpointer.resume()
+        if dist.main:
+            cfg.write(out / "config.json")
+        train_step = TrainStep(model, optimizer, scheduler, cfg, dist, device)
+        with MetricLogger(out, cfg, dist, start=start, history=history) as logger:
+            batches = step_batches(dataset, plan, start, cfg)
+            do_train(cfg, train_step, batches, start=start, checkpointer=checkpointer, logger=logger)
+        if dist.main:
+            save_result(model, cfg, out, logger.history)
+        barrier(dist)  # no process returns before the result is written
     return TrainResult(encoder_dir=out / "encoder", history=logger.history, checkpoint=checkpointer.last)
 
 

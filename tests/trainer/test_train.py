@@ -341,3 +341,26 @@ def test_cli_dry_run_prints_the_plan(tmp_path, clips):
     assert plan["parameters"]["frozen"] == plan["parameters"]["encoder_total"] > 0
     assert plan["flops_per_pair_forward"] > 0 and plan["objective"] == "spark"
     assert not (Path(cfg.out_dir) / "checkpoints").exists()  # nothing trained
+
+
+def test_a_second_trainer_on_a_busy_run_folder_is_refused_and_a_dead_ones_lock_is_gone(tmp_path, clips):
+    from spark_gym.files import exclusive_folder
+
+    cfg = config(tmp_path, clips, steps=2, save_every=1)
+    run = [sys.executable, "-m", "spark_gym.trainer", *cli_args(cfg)]
+    with exclusive_folder(cfg.out_dir, "a test"):  # this process is the other run
+        busy = subprocess.run(run, capture_output=True, text=True, timeout=300, env=one_thread_env())
+    assert busy.returncode == 1 and "Traceback" not in busy.stderr
+    assert f"spark-gym train: error: '{cfg.out_dir}' is in use by pid {os.getpid()}" in busy.stderr
+    assert not (Path(cfg.out_dir) / "checkpoints").exists()  # it wrote nothing
+    hold = (
+        "import time; from spark_gym.files import exclusive_folder\n"
+        f"with exclusive_folder({cfg.out_dir!r}, 'x'): print('held', flush=True); time.sleep(600)"
+    )
+    holder = subprocess.Popen([sys.executable, "-c", hold], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    holder.kill()  # kill -9: the kernel drops its lock
+    holder.wait()
+    done = subprocess.run(run, capture_output=True, text=True, timeout=300, env=one_thread_env())
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert len(json.loads((Path(cfg.out_dir) / "history.json").read_text())) == 2
