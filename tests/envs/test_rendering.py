@@ -79,3 +79,19 @@ def test_envs_left_open_exit_without_tracebacks(env_ids):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180)
     assert out.returncode == 0
     assert "Exception ignored" not in out.stderr and "Traceback" not in out.stderr, out.stderr[-1500:]
+
+
+def test_copied_and_pickled_wrapped_envs_left_open_exit_without_tracebacks():
+    ids = ("SparkGym/Metaworld-reach-v0", "SparkGym/Kitchen-micro-open-v0", "SparkGym/DMC-cartpole-balance-v0")
+    code = (
+        "import copy, pickle\nimport gymnasium as gym, spark_gym\n"
+        "from spark_gym.wrappers import SparkObservationWrapper\nenvs = []\n"
+        f"for env_id in {ids!r}:\n"
+        "    env = SparkObservationWrapper(gym.make(env_id, image_size=16), encoder='vit-micro-random')\n"
+        "    env.reset(seed=0)\n"
+        "    envs += [env, copy.deepcopy(env), pickle.loads(pickle.dumps(env))]\n"
+        "    [twin.reset(seed=0) for twin in envs[-2:]]\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-1500:]
+    assert "Exception ignored" not in out.stderr and "Traceback" not in out.stderr, out.stderr[-1500:]
