@@ -12,6 +12,7 @@ Standard library only: any layer may use it.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import errno
@@ -152,10 +153,27 @@ def replace_directory(staging: str | os.PathLike[str], target: str | os.PathLike
     return target
 
 
+_HELD_LOCKS: set[int] = set()  # this process's exclusive_folder lock descriptors
+
+
+def _drop_inherited_locks() -> None:
+    # A flock belongs to the open file, which a forked child shares: a child outliving its parent (a DataLoader
+    # worker lingers ~5 s after a kill -9 of the trainer) would hold the dead run's folder and lock out the run
+    # torchrun restarts at once. Closing the child's copy leaves the parent's lock held (only LOCK_UN would not).
+    for fd in _HELD_LOCKS:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+    _HELD_LOCKS.clear()
+
+
+os.register_at_fork(after_in_child=_drop_inherited_locks)
+
+
 @contextmanager
 def exclusive_folder(folder: str | os.PathLike[str], what: str) -> Iterator[Path]:
     """Hold ``folder/.lock`` (``flock``) while the block runs, so two processes never write one folder at once. The
-    kernel drops the lock when the holder exits, kill -9 included, so a dead run never blocks the next one.
+    kernel drops the lock when the holder exits, kill -9 included, so a dead run never blocks the next one; processes
+    forked inside the block do not hold it.
 
     Raises:
         FileExistsError: another live process holds it (named, with ``what`` it is doing).
@@ -163,6 +181,7 @@ def exclusive_folder(folder: str | os.PathLike[str], what: str) -> Iterator[Path
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     fd = os.open(folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    _HELD_LOCKS.add(fd)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -175,4 +194,6 @@ def exclusive_folder(folder: str | os.PathLike[str], what: str) -> Iterator[Path
         os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}".encode(), 0)
         yield folder
     finally:
-        os.close(fd)
+        if fd in _HELD_LOCKS:  # a forked child leaving the block closed its copy already
+            _HELD_LOCKS.discard(fd)
+            os.close(fd)

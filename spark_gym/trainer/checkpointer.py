@@ -8,6 +8,7 @@ history so far and the torch / numpy / Python RNG states, so that a resumed run 
 
 from __future__ import annotations
 
+import logging
 import random
 from pathlib import Path
 from typing import Any
@@ -17,10 +18,12 @@ import torch
 
 from . import checkpoint as ckpt
 from .config import SparkConfig
-from .distributed import Dist
+from .distributed import Dist, all_gather_int
 from .objective import PostTrainingObjective
 
 __all__ = ["Checkpointer"]
+
+LOG = logging.getLogger(__name__)
 
 # The frozen copy f_theta0 is not saved: it is rebuilt from SparkConfig.encoder.
 _FROZEN = "frozen."
@@ -53,14 +56,31 @@ class Checkpointer:
 
     def resume(self) -> tuple[int, list[dict[str, float]]]:
         """Restore the newest verified checkpoint, when ``cfg.resume`` and there is one; return (its step, its
-        history), else (0, []).
+        history), else (0, []). Every process reads the checkpoint itself.
 
         Raises:
-            ValueError: the checkpoint comes from another run, or its weights do not match the model.
+            ValueError: the checkpoint comes from another run, or its weights do not match the model, or the processes
+                found different checkpoints (``out_dir`` is not one folder shared by every node).
             RuntimeError: every checkpoint in the folder is damaged.
         """
         if not self.cfg.resume:
             return 0, []
+        start, history = self._restore()
+        # Only the main process writes checkpoints, but each process resumes from what it sees: a node that sees
+        # another folder (out_dir not shared) would start from another step with another optimizer state, and the
+        # processes would pair up different steps' collectives (a hang, or wrong updates). Fail here, all together.
+        steps = all_gather_int(start, self.dist)
+        if len(set(steps)) > 1:
+            raise ValueError(
+                f"the processes found different checkpoints in {str(self.folder)!r} (the step each resumes from, by "
+                f"rank: {steps}); out_dir must be one folder that every node sees at the same path (a shared "
+                "filesystem), since every process resumes from it and the main process writes it"
+            )
+        if start and self.dist.main:
+            LOG.info("resuming from %s at step %d", self.last, start)
+        return start, history
+
+    def _restore(self) -> tuple[int, list[dict[str, float]]]:
         latest = ckpt.load_latest(self.folder, self.cfg.fingerprint(), main=self.dist.main)
         if latest is None:
             return 0, []
