@@ -5,7 +5,9 @@ Writes ``--clips`` synthetic 30 fps clips (a textured square moving over noise, 
 decoder (8 x 512). Reports end-to-end pairs/s (DataLoader workers included) and the loss at the first and last
 logged step. Random weights: speed and plumbing, not representation quality.
 
-Run: ``python benchmarks/gpu/post_train.py --out $OUT/gpu_post_train.json`` (about 2-3 minutes on an H100).
+Run: ``python benchmarks/gpu/post_train.py --out $OUT/gpu_post_train.json`` (not yet timed on a GPU; estimated 1-2
+minutes on an H100: writing 32 clips of 120 frames, about 0.6 GB, then 60 steps of batch 256). The JSON is written
+before the clips, before training (``"complete": false``, with how long the clips took) and with the result.
 CPU smoke test: ``--device cpu --encoder vit-micro-random --size 32 --batch 8 --steps 2 --workers 0 --precision fp32``.
 """
 
@@ -60,9 +62,17 @@ def synthetic_clips(folder: Path, count: int, frames: int, size: int, seed: int 
 
 
 def main(args: Args) -> dict:
+    import torch
+
+    device_name = torch.cuda.get_device_name() if args.device.startswith("cuda") else "cpu"
+    machine = {"device": device_name, "torch": torch.__version__}
+    write_results("gpu_post_train", args, [], args.out, complete=False, extra={"phase": "writing clips"}, **machine)
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "clips").mkdir()
+        start = time.perf_counter()
         clips = synthetic_clips(Path(tmp) / "clips", args.clips, args.frames, args.size)
+        progress = {"phase": "training", "clips_s": time.perf_counter() - start}
+        write_results("gpu_post_train", args, [], args.out, complete=False, extra=progress, **machine)
         cfg = SparkConfig(
             encoder=args.encoder,
             data=[str(clips)],
@@ -98,10 +108,7 @@ def main(args: Args) -> dict:
         "note": "random-weight encoder on synthetic clips: throughput and plumbing, not quality",
     }
     print(row)
-    import torch
-
-    device_name = torch.cuda.get_device_name() if args.device.startswith("cuda") else "cpu"
-    write_results("gpu_post_train", args, [row], args.out, device=device_name, torch=torch.__version__)
+    write_results("gpu_post_train", args, [row], args.out, extra={**progress, "phase": "done"}, **machine)
     return row
 
 

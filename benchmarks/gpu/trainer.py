@@ -6,8 +6,11 @@ encoder and decoder forward + backward; attention by its matmuls. Data loading i
 random tensors already on the GPU): this measures the model step, which is what MFU is about. The encoder has random
 weights (clip-b16-random is CLIP ViT-B/16's architecture at 224 px): speed does not depend on the values.
 
-Run (one H100/H200, about 2-4 minutes with the defaults; ``--compile inductor`` adds the compile time):
+Run (one H100/H200; not yet timed on one, estimated well under a minute in eager mode: the model build and CUDA
+start dominate, 25 steps of batch 128; ``--compile inductor`` adds the compile time):
     python benchmarks/gpu/trainer.py --out $OUT/gpu_trainer.json
+The JSON is written three times (atomically, ``"complete": false`` until the last): before the model is built, after
+the warm-up steps (their times), and with the result; a run cut short leaves how far it got.
 Smoke test on a CPU: ``--device cpu --encoder vit-micro-random --batch 4 --steps 2 --warmup 1 --peak-tflops 1``.
 """
 
@@ -74,6 +77,8 @@ def peak_for(device: torch.device, precision: str, given: float | None) -> tuple
 
 def main(args: Args) -> dict:
     device = torch.device(args.device)
+    versions = {"torch": torch.__version__, "cuda": torch.version.cuda}
+    write_results("gpu_trainer", args, [], args.out, complete=False, extra={"phase": "building the model"}, **versions)
     torch.backends.cuda.matmul.allow_tf32 = True
     cfg = SparkConfig(
         encoder=args.encoder,
@@ -117,6 +122,8 @@ def main(args: Args) -> dict:
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
     first = [step() for _ in range(args.warmup)]
+    write_results("gpu_trainer", args, [], args.out, complete=False,
+                  extra={"phase": "timed steps", "warmup_step_s": first}, **versions)  # fmt: skip
     times = [step() for _ in range(args.steps)]
     seconds = statistics.median(times)
     flops = model.train_flops_per_sample()
@@ -149,7 +156,7 @@ def main(args: Args) -> dict:
     table.add_row(f"{seconds:.3f}", f"{row['pairs_per_s']:.0f}", f"{achieved:.1f}", f"{peak:.0f}",
                   f"{row['mfu']:.1%}", memory)  # fmt: skip
     Console(width=120).print(table)
-    write_results("gpu_trainer", args, [row], args.out, torch=torch.__version__, cuda=torch.version.cuda)
+    write_results("gpu_trainer", args, [row], args.out, extra={"phase": "done", "warmup_step_s": first}, **versions)
     return row
 
 

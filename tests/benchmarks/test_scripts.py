@@ -149,10 +149,13 @@ def test_bc_speed(tmp_path):
 def test_gpu_wrapper_script_runs_on_a_cpu(tmp_path):
     out = tmp_path / "w.json"
     run(
-        "gpu/wrapper_throughput.py", "--device", "cpu", "--encoder", "vit-micro-random", "--num-envs", "2",
-        "--image-size", "32", "--steps", "2", "--mode", "sync", "--dtypes", "float32", "--out", str(out),
+        "gpu/wrapper_throughput.py", "--device", "cpu", "--encoder", "vit-micro-random", "--attempts", "2",
+        "--attempt-timeouts", "300", "--image-size", "32", "--steps", "2", "--mode", "sync", "--dtypes", "float32",
+        "--out", str(out),
     )  # fmt: skip
-    (row,) = json.loads(out.read_text())["results"]
+    record = json.loads(out.read_text())
+    assert record["complete"] and record["measured_by"] == "2" and record["attempts"][0]["status"] == "ok"
+    (row,) = record["results"]
     assert row["num_envs"] == 2 and row["encoder_ms"] > 0 and row["env_step_ms"] > 0
     assert row["ratio"] == pytest.approx(row["wrapped_step_ms"] / (row["env_step_ms"] + row["encoder_ms"]), rel=1e-6)
 
