@@ -24,14 +24,14 @@ Run: ``python benchmarks/paper.py --profile cpu-quick`` (a rerun continues where
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
 import tyro
 from results_io import link_inputs
 
-from spark_gym.study import PostTraining, StudyConfig, run_study
+from spark_gym.study import LaunchConfig, PostTraining, StudyConfig, run_studies
 from spark_gym.study.tables import bar_plot, print_tables, results_markdown, tables_title
 
 RESULTS = Path(__file__).parent / "results"
@@ -68,6 +68,9 @@ class Args:
     """Run folder (default ``runs/paper-<profile>``)."""
     publish: bool = True
     """Copy the tables, JSON and plots to benchmarks/results/."""
+    launch: LaunchConfig = field(default_factory=LaunchConfig)
+    """Where the tasks of every study run (``--launch.launcher ray --launch.address auto``: a Ray cluster); the
+    encoders' studies run as one graph."""
 
 
 def label(encoder: str) -> str:
@@ -130,9 +133,9 @@ PAPER_TASKS = {"theia-b16": KITCHEN}
 
 def main(args: Args) -> list[dict]:
     out_dir = Path(args.out_dir or f"runs/paper-{args.profile}")
-    records = []
+    cfgs = []
     for encoder in args.encoders or PROFILE_ENCODERS[args.profile]:
-        cfg = profile_config(args.profile, encoder, out_dir)
+        cfg = replace(profile_config(args.profile, encoder, out_dir), launch=args.launch)
         if args.tasks:
             cfg = replace(cfg, tasks=args.tasks)
         if args.conditions:
@@ -145,23 +148,28 @@ def main(args: Args) -> list[dict]:
                                             epochs=None if args.post_steps else cfg.post.epochs))  # fmt: skip
         if args.profile == "paper" and not cfg.post.data:
             raise SystemExit("the paper profile post-trains on Kinetics-400: pass --post-data <video folder>")
-        records.append(study(cfg))
+        cfgs.append(cfg)
+    records = studies(cfgs)
+    scratch = []
     for encoder in args.scratch:
-        cfg = replace(profile_config(args.profile, encoder, out_dir / "scratch"), conditions=("baseline",))
+        cfg = replace(profile_config(args.profile, encoder, out_dir / "scratch"), conditions=("baseline",),
+                      launch=args.launch)  # fmt: skip
         # The same demo files as the main encoders' rows (the first one's), not a second draw.
-        main_study = profile_config(args.profile, (args.encoders or PROFILE_ENCODERS[args.profile])[0], out_dir)
-        link_inputs(Path(main_study.out_dir), Path(cfg.out_dir), folders=("demos",))
-        records.append(study(replace(cfg, tasks=args.tasks or cfg.tasks, seeds=args.seeds or cfg.seeds)))
+        link_inputs(Path(cfgs[0].out_dir), Path(cfg.out_dir), folders=("demos",))
+        scratch.append(replace(cfg, tasks=args.tasks or cfg.tasks, seeds=args.seeds or cfg.seeds))
+    if scratch:
+        records += studies(scratch)
     if args.publish:
         publish(args.profile, records)
     return records
 
 
-def study(cfg: StudyConfig) -> dict:
-    """Run one study and print its tables."""
-    record = run_study(cfg)
-    print_tables(record, title=tables_title(record))
-    return record
+def studies(cfgs: list[StudyConfig]) -> list[dict]:
+    """Run the studies as one graph and print each one's tables."""
+    records = run_studies(cfgs)
+    for record in records:
+        print_tables(record, title=tables_title(record))
+    return records
 
 
 def publish(profile: str, records: list[dict]) -> None:

@@ -9,18 +9,23 @@ Example:
 
 from __future__ import annotations
 
-from .run import CONDITIONS, StudyConfig, protocol_for, run_study
+from .config import CONDITIONS, StudyConfig, protocol_for
+from .launch import LaunchConfig
+from .run import StudyTasksFailed, run_studies, run_study
 from .steps import PostTraining
 from .tables import bar_plot, load_results, results_markdown, suite_table
 
 __all__ = [
     "CONDITIONS",
+    "LaunchConfig",
     "PostTraining",
     "StudyConfig",
+    "StudyTasksFailed",
     "bar_plot",
     "load_results",
     "protocol_for",
     "results_markdown",
+    "run_studies",
     "run_study",
     "suite_table",
 ]

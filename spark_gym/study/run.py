@@ -15,135 +15,21 @@ import json
 import logging
 import platform
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .config import StudyConfig, cameras_for, protocol_for, suite_of
+from .launch import Backend, GraphReport, LaunchConfig, LocalBackend, Task, run_graph
+from .plan import bc_key, demos_key, post_key, probe_key, study_tasks
 from .stats import record_intervals
-from .steps import PostTraining, ensure_corpus, ensure_demos, post_train, task_file, write_clips
+from .steps import task_file
 from .tables import BASELINE, bar_plot, results_markdown
+from .tasks import finished, read_result, run_task
 
 LOG = logging.getLogger(__name__)
-
-CONDITIONS = (BASELINE, "spark", "mae", "siammae")
-"""``baseline``: the encoder as given, frozen; the others: post-trained with that objective, then frozen."""
-
-
-@dataclass
-class StudyConfig:
-    """Tasks x conditions x seeds: post-training, behaviour cloning and the probe (see the module docstring)."""
-
-    tasks: tuple[str, ...] = ("SparkGym/Metaworld-drawer-open-v0",)
-    """Registered env ids (``spark-gym envs --paper-only``)."""
-    encoder: str = "vit-mini-random"
-    """The encoder every condition starts from: a preset, ``hf:<id>`` or a saved directory."""
-    conditions: tuple[str, ...] = (BASELINE, "spark")
-    """Any of ``baseline``, ``spark``, ``mae``, ``siammae``."""
-    preset: str = "paper"
-    """BC protocol per task's suite: ``paper``, or ``cortexbench-metaworld`` / ``cortexbench-dmc`` / ``r3m-kitchen``
-    (applied to every task)."""
-    seeds: tuple[int, ...] | None = None
-    """BC training seeds (default: the preset's)."""
-    demos: int | None = None
-    """Demos per task (default: the preset's: 25 Meta-World and Kitchen, 100 DMC)."""
-    epochs: int | None = None
-    """BC epochs (CortexBench presets; default: the preset's)."""
-    steps: int | None = None
-    """BC steps (R3M preset; default: the preset's)."""
-    eval_every: int | None = None
-    """Epochs (or steps) between online evaluations (default: the preset's)."""
-    eval_episodes: int | None = None
-    """Episodes per online evaluation (default: the preset's)."""
-    horizon: int | None = None
-    """Evaluation episode length (default: each env's own)."""
-    image_size: int | None = None
-    """Side of the frames the encoder is given (default: its input size)."""
-    cameras: tuple[str, ...] | None = None
-    """Cameras to train one policy on each, averaged per seed (R3M's Kitchen protocol), for every task; default:
-    the preset's (``r3m-kitchen``: left_cap2 and right_cap2; the others: the env's camera)."""
-    render_quality: str = "fast"
-    """How demos and evaluation envs render: ``fast`` (no shadows or reflections: 5-10x cheaper on a CPU) or
-    ``full`` (the model's own lighting; the paper profile's). Features differ: vit-mini-sim's CLS of a fast and a
-    full frame of one state are 11-13x further apart than two frames 5 steps apart (Meta-World, Kitchen)."""
-    centre_crop: bool = True
-    """The preset's image pipeline (CortexBench's and R3M's: render at image_size / 0.875, keep the central
-    image_size); ``False`` renders at image_size with no crop."""
-    demo_noise: float = 0.1
-    """Expert action noise of the demos (std, action units)."""
-    post: PostTraining = field(default_factory=PostTraining)
-    """Post-training of every non-baseline condition."""
-    probe: bool = True
-    """Also fit the ridge probe (features -> true state) per condition and task."""
-    num_envs: int = 10
-    """Envs per BC evaluation batch (one batched encoder forward per step)."""
-    workers: int | None = None
-    """Processes for demo collection and rendering (default: one per core)."""
-    threads: int | None = None
-    """torch intra-op threads (default: torch's, one per core), set for the whole process. On a CPU that also
-    runs other jobs use 1: torch's threads then wait on each other and a post-training step ran 15x slower here."""
-    out_dir: str = "runs/study"
-    """Where demos, clips, encoders, BC runs and the results go; a rerun reuses what is there."""
-    progress: bool = True
-    """Progress bars."""
-
-    def check(self) -> None:
-        """Raise ``ValueError`` naming the field and the fix."""
-        import gymnasium as gym
-
-        import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
-
-        if not self.tasks:
-            raise ValueError(
-                "StudyConfig.tasks is empty; name at least one task, e.g. SparkGym/Metaworld-drawer-open-v0"
-            )
-        for task in self.tasks:
-            if task not in gym.registry:
-                raise ValueError(f"StudyConfig.tasks: {task!r} is not a registered id; list them with spark-gym envs")
-        unknown = [c for c in self.conditions if c not in CONDITIONS]
-        if unknown or not self.conditions:
-            raise ValueError(f"StudyConfig.conditions={self.conditions!r}: use some of {CONDITIONS}")
-        if len(set(self.conditions)) != len(self.conditions):
-            raise ValueError(f"StudyConfig.conditions={self.conditions!r} repeats a condition")
-        from spark_gym.bc.protocols import check_cameras
-        from spark_gym.envs.rendering import RENDER_QUALITIES
-
-        check_cameras(self.cameras, "StudyConfig.cameras", "or None")
-
-        if self.render_quality not in RENDER_QUALITIES:
-            raise ValueError(f"StudyConfig.render_quality={self.render_quality!r}: use one of {RENDER_QUALITIES}")
-        bad = isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1
-        if self.threads is not None and bad:
-            raise ValueError(f"StudyConfig.threads={self.threads!r}: give an int >= 1, or None for torch's default")
-
-
-def _suite(env_id: str) -> str:
-    from spark_gym.envs.registration import ENV_TABLE
-
-    for row in ENV_TABLE:
-        if row.env_id == env_id:
-            return row.suite
-    raise ValueError(f"{env_id!r} is not in spark-gym's env table")
-
-
-def protocol_for(cfg: StudyConfig, env_id: str, image_size: int) -> Any:
-    """The BC protocol of ``env_id``'s suite under ``cfg.preset`` with the study's overrides."""
-    from spark_gym.bc import preset
-
-    suite = _suite(env_id)
-    base = preset(cfg.preset, suite) if cfg.preset == "paper" else preset(cfg.preset)
-    overrides: dict[str, Any] = {"image_size": image_size}
-    if not cfg.centre_crop:
-        overrides["centre_crop"] = None
-    for name in ("seeds", "demos", "eval_every", "eval_episodes", "horizon"):
-        if getattr(cfg, name) is not None:
-            overrides[name] = getattr(cfg, name)
-    if cfg.epochs is not None:
-        overrides.update(epochs=cfg.epochs, steps=None)
-    if cfg.steps is not None:
-        overrides.update(steps=cfg.steps, epochs=None)
-    return base.replace(**overrides)
 
 
 def _machine() -> dict[str, Any]:
@@ -163,152 +49,153 @@ def _machine() -> dict[str, Any]:
     }
 
 
+class StudyTasksFailed(RuntimeError):
+    """Some tasks of a study failed every attempt; ``record`` holds the results of the others (also written)."""
+
+    def __init__(self, message: str, record: dict[str, Any]) -> None:
+        super().__init__(message)
+        self.record = record
+
+
 def run_study(cfg: StudyConfig) -> dict[str, Any]:
     """Run (or continue) the study; return the results record (also written to ``out_dir/results.json``).
 
     Logs each step (``logging``, info level) and prints nothing: command lines print the tables
-    (``tables.print_tables``)."""
+    (``tables.print_tables``).
+
+    Raises:
+        StudyTasksFailed: a task failed ``cfg.launch.retries + 1`` times (after every other task ran and the
+            results of those were written; the error names each failed task, its log and its traceback's end).
+    """
+    return run_studies([cfg])[0]
+
+
+def run_studies(cfgs: list[StudyConfig]) -> list[dict[str, Any]]:
+    """Run several studies as one graph on the first study's launcher (a cluster runs their tasks side by side);
+    return their records, in order. Each study writes its own results; see :func:`run_study`."""
     from spark_gym.encoders import load_encoder
 
-    cfg.check()
-    if cfg.threads is not None:
-        import torch
+    if not cfgs:
+        raise ValueError("run_studies: give at least one StudyConfig")
+    roots = [cfg.out_dir for cfg in cfgs]
+    if len(set(roots)) != len(roots):
+        raise ValueError(f"run_studies: two studies share out_dir {roots}; give each its own folder")
+    launch = cfgs[0].launch
+    tasks: list[Task] = []
+    by_root: dict[str, tuple[StudyConfig, int]] = {}
+    for cfg in cfgs:
+        cfg.check()
+        if cfg.threads is not None:
+            import torch
 
-        torch.set_num_threads(cfg.threads)
-    out = Path(cfg.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+            torch.set_num_threads(cfg.threads)
+        Path(cfg.out_dir).mkdir(parents=True, exist_ok=True)
+        # A bad encoder spec fails here, before any task starts.
+        image_size = cfg.image_size or load_encoder(cfg.encoder).image_size
+        by_root[cfg.out_dir] = (cfg, image_size)
+        tasks += study_tasks(cfg, image_size)
+    local = launch.launcher == "local"
+    backend = make_backend(launch, Path(cfgs[0].out_dir) / "launcher")
+
+    def item(task: Task) -> tuple[Any, ...]:
+        cfg = by_root[task.root][0]
+        if local:
+            return cfg, task, cfg.threads, cfg.workers, cfg.progress
+        cpus = backend.fit(task.resources).cpus  # each task's threads and workers: its share of the cores
+        return cfg, task, cfg.threads or cpus, cpus, False
+
     started = time.perf_counter()
-    timings: dict[str, float] = {}
-    base_encoder = load_encoder(cfg.encoder)  # a bad spec fails here, before any demo is collected
-    image_size = cfg.image_size or base_encoder.image_size
+    report = run_graph(tasks, backend, run_task, item=item, finished=finished, retries=launch.retries,
+                       progress=not local and cfgs[0].progress)  # fmt: skip
+    LOG.info("tasks: %d run, %d finished before, %d failed, %d blocked, on %s in %.0f s", len(report.ran),
+             len(report.skipped), len(report.failed), len(report.blocked), launch.launcher, report.seconds)  # fmt: skip
+    seconds = time.perf_counter() - started
+    records = [_assemble(cfg, image_size, report, seconds) for cfg, image_size in by_root.values()]
+    for record in records:
+        _write_results(record, Path(record["meta"]["config"]["out_dir"]))
+    if report.failed:
+        lines = [f"{len(report.failed)} study tasks failed ({len(report.blocked)} tasks needing them were skipped; "
+                 "the rest ran and their results are written):"]  # fmt: skip
+        for failure in report.failed:
+            last = failure.error.rstrip().splitlines()[-1] if failure.error.strip() else "no traceback"
+            lines.append(f"  {failure.key} after {failure.attempts} attempts: {last} (log: {failure.log})")
+        raise StudyTasksFailed("\n".join(lines), records[0] if len(records) == 1 else {"studies": records})
+    return records
 
-    tick = time.perf_counter()
-    demo_paths, render_sizes = _collect_demos(cfg, out, image_size)
-    timings["demos_s"] = time.perf_counter() - tick
-    encoders, histories = _post_train_conditions(cfg, out, image_size, demo_paths, render_sizes, timings)
-    runs, probe = _evaluate_conditions(cfg, out, image_size, demo_paths, encoders, timings)
+
+def _assemble(cfg: StudyConfig, image_size: int, report: GraphReport, seconds: float) -> dict[str, Any]:
+    """The study's record from its tasks' results on disk: runs (one row per condition, task and seed, cameras
+    averaged), probe rows, and what ran here and how long it took."""
+
+    def result(key: str) -> dict[str, Any] | None:
+        try:
+            return read_result(cfg.out_dir, key)
+        except (OSError, ValueError):
+            return None  # failed or blocked: reported under "failures"
+
+    ran = {name.split(":", 1)[1] for name in report.ran if name.startswith(f"{cfg.out_dir}:")}
+    timings: dict[str, float] = {}
+
+    def timed(name: str, key: str, record: dict[str, Any] | None) -> None:
+        if record is not None and key in ran:  # a task reused from an earlier run cost ~0 s in this one
+            timings[name] = timings.get(name, 0.0) + record["seconds"]
+
+    encoders: dict[str, str] = {BASELINE: cfg.encoder}
+    histories: dict[str, list[dict[str, Any]]] = {}
+    for task in cfg.tasks:
+        timed("demos_s", demos_key(task), result(demos_key(task)))
+    timed("clips_s", "video", result("video"))
+    for condition in cfg.conditions:
+        if condition != BASELINE and (post := result(post_key(condition))) is not None:
+            encoders[condition] = post["encoder"]
+            histories[condition] = post["history"]
+            timed(f"post_train_{condition}_s", post_key(condition), post)
+    runs: list[dict[str, Any]] = []
+    probe: list[dict[str, Any]] = []
+    for condition in cfg.conditions:
+        for task in cfg.tasks:
+            protocol = protocol_for(cfg, task, image_size)
+            cameras = cameras_for(cfg, protocol)
+            for seed in protocol.seeds:
+                bc = result(bc_key(condition, task, seed))
+                if bc is None:
+                    continue
+                timed(f"bc_{condition}_{task_file(task)}_s", bc_key(condition, task, seed), bc)
+                for row in camera_average(bc["results"], cameras):
+                    runs.append({"suite": suite_of(task), "env_id": task, "condition": condition, **row,
+                                 "metric": bc["results"][0]["metric"]})  # fmt: skip
+            if cfg.probe and (res := result(probe_key(condition, task))) is not None:
+                probe.append(res["probe"])
     record = {
         "meta": {
             "config": asdict(cfg),
             "encoders": encoders,
-            "post_training_history": {c: h[-1:] for c, h in histories.items()},
+            "post_training_history": histories,
             "machine": _machine(),
             "timings_s": {k: round(v, 1) for k, v in timings.items()},
-            "seconds": round(time.perf_counter() - started, 1),
+            "tasks": {
+                "ran": len(ran),
+                "reused": sum(n.startswith(f"{cfg.out_dir}:") for n in report.skipped),
+                "launcher": cfg.launch.launcher,
+            },
+            "seconds": round(seconds, 1),
         },
         "runs": runs,
         "probe": probe,
     }
-    record["intervals"] = record_intervals(record)
-    _write_results(record, out)
+    failed = [f for f in report.failed if f.key.startswith(f"{cfg.out_dir}:")]
+    if failed or report.blocked:
+        record["failures"] = [{"task": f.key.split(":", 1)[1], "attempts": f.attempts, "log": f.log,
+                               "error": f.error} for f in failed]  # fmt: skip
+        record["blocked"] = [n.split(":", 1)[1] for n in report.blocked if n.startswith(f"{cfg.out_dir}:")]
+        try:
+            record["intervals"] = record_intervals(record)
+        except ValueError as missing:  # a (task, seed) cell of some condition failed
+            LOG.warning("no confidence intervals: %s", missing)
+            record["intervals"] = {}
+    else:
+        record["intervals"] = record_intervals(record)
     return record
-
-
-def _collect_demos(cfg: StudyConfig, out: Path, image_size: int) -> tuple[dict[str, Path], set[int]]:
-    """Every task's demo file with each BC camera's view rendered in: ({task: path}, the render sides used)."""
-    demo_paths: dict[str, Path] = {}
-    render_sizes = set()
-    for task in cfg.tasks:
-        protocol = protocol_for(cfg, task, image_size)
-        render_sizes.add(protocol.render_size)
-        LOG.info("demos %s: %d expert demos (noise %s), %d px", task, protocol.demos, cfg.demo_noise,
-                 protocol.render_size)  # fmt: skip
-        for camera in cameras_for(cfg, protocol):  # the first collects, the others render their view in
-            demo_paths[task] = ensure_demos(
-                task,
-                out / "demos",
-                episodes=protocol.demos,
-                camera=camera,
-                image_size=protocol.render_size,
-                render_quality=cfg.render_quality,
-                noise=cfg.demo_noise,
-                workers=cfg.workers,
-                progress=cfg.progress,
-            )
-    return demo_paths, render_sizes
-
-
-def _post_train_conditions(
-    cfg: StudyConfig, out: Path, image_size: int, demo_paths: dict[str, Path], render_sizes: set[int],
-    timings: dict[str, float],
-) -> tuple[dict[str, str], dict[str, list[dict[str, Any]]]]:  # fmt: skip
-    """Post-train the encoder once per non-baseline condition, adding the steps' seconds to ``timings``.
-
-    Returns:
-        ({condition: encoder spec, the baseline's the given one}, {condition: its training history}).
-    """
-    encoders: dict[str, str] = {BASELINE: cfg.encoder}
-    histories: dict[str, list[dict[str, Any]]] = {}
-    trained = [c for c in cfg.conditions if c != BASELINE]
-    if not trained:
-        return encoders, histories
-    tick = time.perf_counter()
-    data = _post_training_video(cfg, out, image_size, demo_paths, render_sizes)
-    timings["clips_s"] = time.perf_counter() - tick
-    for condition in trained:
-        tick = time.perf_counter()
-        length = f"{cfg.post.epochs} epochs" if cfg.post.epochs else f"{cfg.post.steps} steps"
-        LOG.info("post-training %s with %s: %s x %d pairs on %s", cfg.encoder, condition, length,
-                 cfg.post.batch_size, data)  # fmt: skip
-        encoder_dir, history = post_train(cfg.encoder, condition, data, out / "encoders" / condition, cfg.post,
-                                          image_size=image_size, progress=cfg.progress)  # fmt: skip
-        encoders[condition] = str(encoder_dir)
-        histories[condition] = history
-        timings[f"post_train_{condition}_s"] = time.perf_counter() - tick
-    return encoders, histories
-
-
-def _post_training_video(
-    cfg: StudyConfig, out: Path, image_size: int, demo_paths: dict[str, Path], render_sizes: set[int]
-) -> list[str]:
-    """The ``data`` of every post-training run: ``cfg.post.data``, else the corpus, else the demos' clips."""
-    if cfg.post.data:
-        return list(cfg.post.data)
-    if cfg.post.video == "corpus":
-        return [str(ensure_corpus(cfg.tasks, out / "corpus", cfg.post, image_size=image_size, workers=cfg.workers,
-                                  progress=cfg.progress))]  # fmt: skip
-    # The demos' own frames (every preset renders at the same side for one image_size).
-    (clip_size,) = render_sizes
-    return [str(write_clips(list(demo_paths.values()), out / "clips", image_size=clip_size))]
-
-
-def _evaluate_conditions(
-    cfg: StudyConfig, out: Path, image_size: int, demo_paths: dict[str, Path], encoders: dict[str, str],
-    timings: dict[str, float],
-) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:  # fmt: skip
-    """BC (and the probe) of every (condition, task), adding each one's BC seconds to ``timings``.
-
-    Returns:
-        (one row per (condition, task, seed), one probe row per (condition, task)).
-    """
-    from spark_gym.bc import run_bc
-    from spark_gym.encoders import load_encoder
-    from spark_gym.probe import probe_demos
-
-    runs: list[dict[str, Any]] = []
-    probe: list[dict[str, Any]] = []
-    cache = out / "cache"
-    for condition in cfg.conditions:
-        encoder = load_encoder(encoders[condition])
-        for task in cfg.tasks:
-            tick = time.perf_counter()
-            protocol = protocol_for(cfg, task, image_size)
-            cameras = cameras_for(cfg, protocol)
-            folder = out / "bc" / condition / task_file(task)
-            results = [_bc(run_bc, demo_paths[task], protocol if camera is None else protocol.replace(camera=camera),
-                           encoder, folder if len(cameras) == 1 else folder / str(camera), cache, cfg)
-                       for camera in cameras]  # fmt: skip
-            timings[f"bc_{condition}_{task_file(task)}_s"] = time.perf_counter() - tick
-            for seed in camera_average(results, cameras):
-                runs.append({"suite": _suite(task), "env_id": task, "condition": condition, **seed,
-                             "metric": results[0]["metric"]})  # fmt: skip
-            if cfg.probe:
-                # The encoder BC evaluated, on the frames BC trained on.
-                viewer = encoder if protocol.centre_crop is None else encoder.with_centre_crop(protocol.centre_crop)
-                (res,) = probe_demos(demo_paths[task], [viewer], camera=cameras[0], image_size=protocol.render_size,
-                                     cache_dir=cache)  # fmt: skip
-                probe.append({"condition": condition, **res.to_dict(), "encoder": encoders[condition]})
-    return runs, probe
 
 
 def _write_results(record: dict[str, Any], out: Path) -> None:
@@ -317,13 +204,6 @@ def _write_results(record: dict[str, Any], out: Path) -> None:
     (out / "tables.md").write_text(results_markdown(record))
     plot = bar_plot(record, out / "bars.png")
     LOG.info("wrote %s, %s%s", out / "results.json", out / "tables.md", f", {plot}" if plot else "")
-
-
-def cameras_for(cfg: StudyConfig, protocol: Any) -> tuple[str | None, ...]:
-    """The cameras a task's BC runs on: the study's, else the protocol's, else its one camera (``None``: the env's)."""
-    if cfg.cameras is not None:
-        return tuple(cfg.cameras)
-    return protocol.cameras or (protocol.camera,)
 
 
 def camera_average(results: list[dict], cameras: tuple[str | None, ...]) -> list[dict[str, Any]]:
@@ -348,17 +228,15 @@ def camera_average(results: list[dict], cameras: tuple[str | None, ...]) -> list
     return out
 
 
-def _bc(run_bc: Any, demos: Path, protocol: Any, encoder: Any, folder: Path, cache: Path, cfg: StudyConfig) -> dict:
-    """One BC run, or its results.json when a finished run with the same protocol and encoder is there."""
-    done = folder / "results.json"
-    # Demos collected or rendered again since (another render quality, a new camera) make the run stale.
-    if done.exists() and done.stat().st_mtime_ns > Path(demos).stat().st_mtime_ns:
-        previous = json.loads(done.read_text())
-        recorded, current = previous.get("protocol") or {}, json.loads(json.dumps(asdict(protocol)))
-        # A field added to BCProtocol after the run was recorded matches when it is unset (None).
-        same = set(recorded) <= set(current) and all(recorded.get(k, None) == v for k, v in current.items())
-        if same and previous.get("encoder") == str(encoder.source):
-            return previous
-    result = run_bc(demos, protocol, encoder=encoder, out_dir=folder, num_envs=cfg.num_envs, cache_dir=cache,
-                    progress=cfg.progress)  # fmt: skip
-    return result.to_dict()
+def make_backend(cfg: LaunchConfig, folder: str | Path) -> Backend:
+    """The backend ``cfg.launcher`` names (Ray and submitit are imported only here, when chosen)."""
+    if cfg.launcher == "ray":
+        from .launch_ray import RayBackend
+
+        return RayBackend(address=cfg.address, cpus=cfg.cpus)
+    if cfg.launcher == "submitit":
+        from .launch_submitit import SubmititBackend
+
+        return SubmititBackend(folder, cluster=cfg.cluster, partition=cfg.partition, cpus=cfg.cpus,
+                               timeout_min=cfg.timeout_min)  # fmt: skip
+    return LocalBackend()

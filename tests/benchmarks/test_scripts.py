@@ -286,6 +286,9 @@ def test_paper_profiles():
         assert cfg.tasks == expected, encoder  # Theia: Table 1 (Kitchen) only
         protocol = protocol_for(cfg, cfg.tasks[0], 224)
         assert (protocol.render_size, protocol.centre_crop) == (256, 224 / 256)  # render 256, keep the central 224
+        # Every task has its suite's paper protocol (DMC's suite is "DMC" in the env table).
+        criteria = {task: protocol_for(cfg, task, 224).criterion for task in cfg.tasks}
+        assert {criteria[t] for t in paper.DMC if t in criteria} <= {"score"}, encoder
         assert cfg.post.epochs == 50 and cfg.post.batch_size == 1536
     quick = paper.profile_config("cpu-quick", "vit-mini-sim", out)
     assert protocol_for(quick, quick.tasks[0], 64).render_size == 64  # whole 64 px frames, as the corpus was

@@ -60,7 +60,7 @@ def test_a_tiny_study_writes_results_tables_and_plot(study):
 
     with DemoFile(next((out / "demos").glob("*.hdf5"))) as demos:
         assert [size for _, size in demos.views] == [37]
-    bc = json.loads(next((out / "bc" / "baseline").glob("*/results.json")).read_text())
+    bc = json.loads(next((out / "bc" / "baseline").glob("*/seed-1/results.json")).read_text())
     assert bc["protocol"]["centre_crop"] == 224 / 256
     for condition in ("spark", "mae"):
         assert (out / "encoders" / condition / "encoder" / "spark_encoder.json").exists()
@@ -74,7 +74,8 @@ def test_a_tiny_study_writes_results_tables_and_plot(study):
 
 def test_a_rerun_reuses_demos_encoders_and_finished_bc_runs(study, capsys, caplog):
     out, record = study
-    stamps = {p: p.stat().st_mtime_ns for p in [*out.glob("bc/*/*/results.json"), *out.glob("demos/*.hdf5")]}
+    stamps = {p: p.stat().st_mtime_ns for p in [*out.glob("bc/*/*/*/results.json"), *out.glob("demos/*.hdf5")]}
+    assert len(stamps) == 4  # 3 conditions x 1 seed, 1 demo file
     threads = torch.get_num_threads()
     try:
         with caplog.at_level(logging.INFO, logger="spark_gym.study"):
@@ -86,8 +87,19 @@ def test_a_rerun_reuses_demos_encoders_and_finished_bc_runs(study, capsys, caplo
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
     # A library function: its status lines are log records, the tables are the command lines' to print.
     assert capsys.readouterr().out == ""
-    assert f"demos {TASK}: 3 expert demos" in caplog.text and "post-training vit-micro-random with spark" in caplog.text
+    # 1 demos, 1 video, 2 post-training, 3 BC and 3 probe tasks: all finished by the first run.
+    assert "tasks: 0 run, 10 finished before, 0 failed, 0 blocked, on local" in caplog.text
     assert f"wrote {out / 'results.json'}" in caplog.text
+    assert again["meta"]["tasks"] == {"ran": 0, "reused": 10, "launcher": "local"}
+
+
+def test_the_first_run_logged_each_task(study):
+    out, _ = study
+    demos = (out / "logs" / "demos" / "Metaworld-reach-v0.log").read_text()
+    assert f"demos {TASK}: 3 expert demos" in demos
+    assert "post-training vit-micro-random with spark" in (out / "logs" / "post" / "spark.log").read_text()
+    result = json.loads((out / "tasks" / "bc" / "mae" / "Metaworld-reach-v0" / "seed-1.json").read_text())
+    assert result["spec"]["encoder"] is None and result["encoder"].endswith("encoders/mae/encoder")
 
 
 def test_probe_cli_on_the_study_demos(study, tmp_path):
@@ -161,14 +173,15 @@ def test_several_cameras_train_one_policy_each_and_average_per_seed(tmp_path):
     with DemoFile(next((tmp_path / "demos").glob("*.hdf5"))) as demos:
         assert sorted(demos.views) == [("corner3", 37), ("top_cap2", 37)]
     folder = tmp_path / "bc" / "baseline" / next(p.name for p in (tmp_path / "bc" / "baseline").iterdir())
-    per_camera = {c: json.loads((folder / c / "results.json").read_text()) for c in ("top_cap2", "corner3")}
-    assert per_camera["corner3"]["protocol"]["camera"] == "corner3"
     assert [r["seed"] for r in record["runs"]] == [1, 2]
-    for i, run in enumerate(record["runs"]):
-        bests = [per_camera[c]["seeds"][i]["best"] for c in ("top_cap2", "corner3")]
+    for run in record["runs"]:
+        per_camera = {c: json.loads((folder / f"seed-{run['seed']}" / c / "results.json").read_text())["seeds"][0]
+                      for c in ("top_cap2", "corner3")}  # fmt: skip
+        assert per_camera["corner3"]["seed"] == run["seed"]
+        bests = [per_camera[c]["best"] for c in ("top_cap2", "corner3")]
         assert run["best"] == pytest.approx(sum(bests) / 2)
-        assert run["cameras"] == {c: {k: per_camera[c]["seeds"][i][k] for k in ("best", "final")} for c in per_camera}
-        first = [per_camera[c]["seeds"][i]["curve"][0]["success_last"] for c in ("top_cap2", "corner3")]
+        assert run["cameras"] == {c: {k: per_camera[c][k] for k in ("best", "final")} for c in per_camera}
+        first = [per_camera[c]["curve"][0]["success_last"] for c in ("top_cap2", "corner3")]
         assert run["curve"][0]["success_last"] == pytest.approx(sum(first) / 2) and run["curve"][0]["epoch"] == 1
 
 
@@ -201,29 +214,22 @@ def test_bad_cameras_are_refused(tmp_path):
             replace(tiny(tmp_path), cameras=bad).check()
 
 
-def test_a_finished_bc_run_is_reused_only_while_its_demos_are_older(tmp_path):
-    import os
-    from dataclasses import asdict
-    from types import SimpleNamespace
+def test_a_task_is_finished_only_while_its_spec_matches_and_its_dependencies_are_older(tmp_path):
+    from spark_gym.study.launch import Task
+    from spark_gym.study.tasks import finished
 
-    from spark_gym.bc import preset
-    from spark_gym.study.run import _bc
-
-    demos = tmp_path / "task.hdf5"
-    demos.write_bytes(b"demos")
-    protocol = preset("cortexbench-metaworld")
-    folder = tmp_path / "bc"
-    folder.mkdir()
-    recorded = {"protocol": asdict(protocol), "encoder": "vit-micro-random", "seeds": []}
-    (folder / "results.json").write_text(json.dumps(recorded))
-    os.utime(demos, ns=(1, 1))  # written long before the run
-    calls = []
-
-    def run_bc(*args, **kwargs):
-        calls.append(args)
-        return SimpleNamespace(to_dict=lambda: {"rerun": True})
-
-    cfg, encoder = tiny(tmp_path), SimpleNamespace(source="vit-micro-random")
-    assert _bc(run_bc, demos, protocol, encoder, folder, tmp_path, cfg)["encoder"] == "vit-micro-random" and not calls
-    demos.write_bytes(b"demos rendered again")  # e.g. another render quality
-    assert _bc(run_bc, demos, protocol, encoder, folder, tmp_path, cfg) == {"rerun": True} and len(calls) == 1
+    demos = Task(str(tmp_path), "demos/x", "demos", {"episodes": 3})
+    bc = Task(str(tmp_path), "bc/x", "bc", {"seed": 1}, deps=("demos/x",))
+    output = tmp_path / "bc-output"
+    output.mkdir()
+    for task, outputs in ((demos, []), (bc, [str(output)])):
+        task.result_path.parent.mkdir(parents=True, exist_ok=True)
+        task.result_path.write_text(json.dumps({"spec": task.spec, "outputs": outputs}))
+    os.utime(demos.result_path, ns=(1, 1))  # the demos finished long before the BC run
+    assert finished(demos) and finished(bc)
+    assert not finished(replace(bc, spec={"seed": 2}))  # another protocol, seed or encoder: run again
+    demos.result_path.write_text(json.dumps({"spec": demos.spec}))  # the demos ran again (another render quality)
+    assert not finished(bc)
+    os.utime(demos.result_path, ns=(1, 1))
+    output.rmdir()  # its output was deleted
+    assert not finished(bc)
