@@ -1,5 +1,6 @@
 """The processes of a run: one alone, or several under ``torchrun`` (DDP through the env:// rendezvous torchrun sets
-up; gloo on CPU, nccl for CUDA tensors with gloo beside it on GPUs). :class:`Dist` says which process this is; the helpers do nothing for a lone process."""
+up; gloo on CPU; on GPUs nccl for CUDA tensors, gloo beside it for CPU ones). :class:`Dist` says which process this
+is; the helpers do nothing for a lone process."""
 
 from __future__ import annotations
 
