@@ -37,8 +37,10 @@ setup: system-deps $(STAMP)
 # tests/wrappers and tests/sb3 run in their own pytest processes: after the demo, BC and SB3 tests in one process,
 # gymnasium's OffScreenViewer (the wrapper tests' InvertedPendulum) returned stale frames (a GL-context interplay
 # under investigation; spark-gym's own envs render through mujoco.Renderer and are unaffected).
+# The main process runs on 2 pytest-xdist workers (a test file stays on one worker: its module fixtures are built
+# once); tests/conftest.py gives each worker its share of the cores' torch threads.
 test: setup
-	$(BIN)/python -m pytest --ignore=tests/sb3 --ignore=tests/wrappers
+	$(BIN)/python -m pytest -n 2 --dist loadfile --ignore=tests/sb3 --ignore=tests/wrappers
 	$(BIN)/python -m pytest tests/sb3
 	$(BIN)/python -m pytest tests/wrappers
 
