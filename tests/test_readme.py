@@ -82,6 +82,7 @@ CHECKS: list[tuple[str, Run | Elsewhere]] = [
             ]
         ),
     ),
+    ("--rdzv-backend c10d", Elsewhere("tests/trainer/test_elastic.py (one machine: 2 gloo processes, one SIGKILLed)")),
     ("--local-crops 2", Run([("--steps 2000 --batch-size 128", "--steps 2 --batch-size 8")])),
     (
         "benchmarks/pretrain_sim.py",
@@ -143,6 +144,11 @@ CHECKS: list[tuple[str, Run | Elsewhere]] = [
             ]
         ),
     ),
+    (
+        'launch=LaunchConfig(launcher="ray"',
+        Elsewhere("tests/study/test_launch.py (a tiny study on a local 2-CPU Ray cluster and on submitit, = local)"),
+    ),
+    ("--launch.launcher", Elsewhere("tests/study/test_launch.py (the launchers; paper.py passes launch through)")),
 ]
 
 
