@@ -68,6 +68,9 @@ class Args:
     """Run folder (default ``runs/paper-<profile>``)."""
     publish: bool = True
     """Copy the tables, JSON and plots to benchmarks/results/."""
+    vectorization: Literal["sync", "async"] = "sync"
+    """BC evaluation envs in each task's process (sync) or one spawned process each (async: for machines with more
+    cores than this 2-core CPU, where it was not faster; benchmarks/results/eval_speed.md)."""
     launch: LaunchConfig = field(default_factory=LaunchConfig)
     """Where the tasks of every study run (``--launch.launcher ray --launch.address auto``: a Ray cluster); the
     encoders' studies run as one graph."""
@@ -135,7 +138,8 @@ def main(args: Args) -> list[dict]:
     out_dir = Path(args.out_dir or f"runs/paper-{args.profile}")
     cfgs = []
     for encoder in args.encoders or PROFILE_ENCODERS[args.profile]:
-        cfg = replace(profile_config(args.profile, encoder, out_dir), launch=args.launch)
+        cfg = replace(profile_config(args.profile, encoder, out_dir), launch=args.launch,
+                      vectorization=args.vectorization)  # fmt: skip
         if args.tasks:
             cfg = replace(cfg, tasks=args.tasks)
         if args.conditions:
@@ -153,7 +157,7 @@ def main(args: Args) -> list[dict]:
     scratch = []
     for encoder in args.scratch:
         cfg = replace(profile_config(args.profile, encoder, out_dir / "scratch"), conditions=("baseline",),
-                      launch=args.launch)  # fmt: skip
+                      launch=args.launch, vectorization=args.vectorization)  # fmt: skip
         # The same demo files as the main encoders' rows (the first one's), not a second draw.
         link_inputs(Path(cfgs[0].out_dir), Path(cfg.out_dir), folders=("demos",))
         scratch.append(replace(cfg, tasks=args.tasks or cfg.tasks, seeds=args.seeds or cfg.seeds))

@@ -19,12 +19,15 @@ import shutil
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import torch
 
 from .policy import BCPolicy
+
+if TYPE_CHECKING:
+    from spark_gym.envs import Vectorization
 
 CONFIG_FILE = "agent.json"
 POLICY_FILE = "policy.safetensors"
@@ -136,19 +139,35 @@ class BCAgent:
             self._queue.extend(out.reshape(len(inputs), self.config.chunk, self.action_dim).transpose(1, 0, 2))
         return np.clip(self._queue.popleft(), self._low, self._high).astype(np.float32)
 
-    def make_envs(self, num_envs: int = 1) -> Any:
-        """A sync vector env of the agent's task whose observations are what :meth:`select_action` takes."""
-        import gymnasium as gym
+    def make_envs(self, num_envs: int = 1, *, vectorization: Vectorization = "sync", workers: int | None = None) -> Any:
+        """A vector env of the agent's task whose observations are what :meth:`select_action` takes.
 
-        import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids)
+        Args:
+            num_envs: sub-envs.
+            vectorization: ``"sync"`` (every env in this process) or ``"async"`` (one spawned process per env,
+                stepped in parallel; see :func:`spark_gym.envs.make_vector_env`). Either way the encoder runs here,
+                once per step on the batch of all envs' frames, and the episodes are the same.
+            workers: async only: envs stepping at once (default: one per core); each worker keeps to
+                ``cores // min(workers, num_envs)`` threads (at least 1).
+
+        Raises:
+            ValueError: an unknown ``vectorization``.
+        """
+        from spark_gym.envs import make_vector_env
+        from spark_gym.envs.vector import check_vectorization
         from spark_gym.wrappers import SparkVectorObservationWrapper
 
-        envs = gym.make_vec(self.config.env_id, num_envs=num_envs, vectorization_mode="sync", **self.config.env_kwargs)
-        if self.config.inputs == "oracle-state":
-            for env in envs.envs:
-                env.unwrapped.render_pixels = False  # the oracle never looks at pixels: skip the renderer
+        oracle = self.config.inputs == "oracle-state"  # the oracle never looks at pixels: skip the renderer
+        check_vectorization(vectorization, "BCAgent.make_envs: vectorization")
+        envs = make_vector_env(self.config.env_id, num_envs, vectorization=vectorization, workers=workers,
+                               render_pixels=not oracle, **self.config.env_kwargs)  # fmt: skip
+        if oracle:
             return envs
-        return SparkVectorObservationWrapper(envs, encoder=self.encoder, **self.config.pipeline)
+        try:
+            return SparkVectorObservationWrapper(envs, encoder=self.encoder, **self.config.pipeline)
+        except BaseException:
+            envs.close()
+            raise
 
     # -- one directory ---------------------------------------------------------------------------------------------
     def save(self, directory: str | os.PathLike[str], *, copy_encoder: bool | None = None) -> Path:

@@ -7,6 +7,7 @@ import argparse
 import functools
 import logging
 from collections.abc import Callable
+from typing import Literal
 
 from .protocols import BCProtocol, default_preset, preset
 
@@ -37,6 +38,7 @@ def bc(
     oracle: bool = False,
     out_dir: str = "runs/bc",
     num_envs: int = 5,
+    vectorization: Literal["sync", "async"] = "sync",
     device: str = "cpu",
     cache_dir: str | None = None,
     progress: bool = True,
@@ -53,6 +55,8 @@ def bc(
         oracle: train on the simulator's low-dimensional state instead of pixels (the pipeline's ceiling).
         out_dir: where ``results.json``, ``curves.png`` and the agents go.
         num_envs: envs per evaluation batch.
+        vectorization: evaluation envs in this process (sync) or one spawned process each (async); the same
+            results either way, and on a 2-core CPU async was not faster (benchmarks/results/eval_speed.md).
         device: encoder device.
         cache_dir: the feature cache folder.
         progress: a progress bar over training.
@@ -62,7 +66,8 @@ def bc(
 
     preset_for(demos, preset)  # the protocol's defaults came from it: a bad name or file is reported here
     result = run_bc(demos, protocol, encoder=None if oracle else encoder, env_id=env, out_dir=out_dir,
-                    num_envs=num_envs, device=device, cache_dir=cache_dir, progress=progress)  # fmt: skip
+                    num_envs=num_envs, vectorization=vectorization, device=device, cache_dir=cache_dir,
+                    progress=progress)  # fmt: skip
     print_table([result])
 
 

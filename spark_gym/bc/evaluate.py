@@ -10,13 +10,16 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from .agent import BCAgent
 from .protocols import BCProtocol
+
+if TYPE_CHECKING:
+    from spark_gym.envs import Vectorization
 
 EVAL_SEED_BASE = 10_000
 
@@ -47,23 +50,51 @@ class EvalResult:
         return value
 
 
-def evaluate_agent(agent: BCAgent, *, episodes: int, num_envs: int = 5, horizon: int | None = None) -> EvalResult:
+def evaluate_agent(
+    agent: BCAgent,
+    *,
+    episodes: int,
+    num_envs: int = 5,
+    horizon: int | None = None,
+    vectorization: Vectorization = "sync",
+    workers: int | None = None,
+) -> EvalResult:
     """Roll ``agent`` out for ``episodes`` seeded episodes (seeds ``EVAL_SEED_BASE + i``), ``num_envs`` at a time.
 
     The loop only calls the agent: ``reset()`` at each batch's start, then ``select_action(obs, info)`` per step,
-    in the envs ``agent.make_envs`` builds (one batched encoder forward per step).
+    in the envs ``agent.make_envs`` builds (one batched encoder forward per step, in this process).
 
     Args:
         agent: the policy and its settings.
         episodes: rollouts to run.
         num_envs: envs stepped together.
         horizon: steps per episode (default: the env's ``max_episode_steps``).
+        vectorization: ``"sync"`` (default: every env in this process) or ``"async"`` (one spawned process per
+            env, at most ``workers`` stepping at once, each on its share of the cores' threads). The episodes are the
+            same either way; only the time differs. Sync is the default because async was not faster where it was
+            measured (benchmarks/eval_speed.py, benchmarks/results/eval_speed.md: a 2-core CPU rendering in
+            software (llvmpipe), shared with other jobs; 10 envs x 200 steps, 64 px, ``vit-mini-sim`` features, 1
+            torch thread in the parent, 2 async envs stepping at once with 1 thread each). Sync against async, ms
+            per vector step and wall s: Meta-World assembly 202 vs 220 ms, 49 vs 68 s; Kitchen micro-open 648 vs
+            704 ms, 153 vs 177 s; DMC walker-walk 99 vs 77 ms, 25 vs 24 s; an oracle-state agent 7 vs 9 ms, 3 vs
+            9 s. Earlier runs under heavier load spread both ways (Kitchen 1251 vs 666 ms once, DMC 94 vs 140 ms),
+            never giving async a steady lead, while its process start per env always costs (build and reset 21 vs
+            8 s on Meta-World, 2-3 s more to close). With two cores the parent's encoder and llvmpipe's own threads
+            already keep the machine busy, and workers add round trips. Machines with more cores should gain (not
+            measured): pass ``"async"`` there and rerun the benchmark.
+        workers: async only: envs stepping at once (default: one per core).
+
+    Raises:
+        ValueError: an unknown ``vectorization``.
     """
+    from spark_gym.envs.vector import check_vectorization
+
+    check_vectorization(vectorization, "evaluate_agent: vectorization")
     num_envs = max(1, min(num_envs, episodes))
-    envs = agent.make_envs(num_envs)
-    horizon = horizon or envs.unwrapped.envs[0].spec.max_episode_steps
+    envs = agent.make_envs(num_envs, vectorization=vectorization, workers=workers)
     records: list[dict[str, Any]] = []
     try:
+        horizon = horizon or envs.unwrapped.get_attr("spec")[0].max_episode_steps  # the sub-envs' TimeLimit
         for start in range(0, episodes, num_envs):
             seeds = [EVAL_SEED_BASE + start + j for j in range(num_envs)]
             obs, info = envs.reset(seed=seeds)

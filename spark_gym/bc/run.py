@@ -10,7 +10,7 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -20,6 +20,9 @@ from .dataset import cached_features, training_arrays
 from .evaluate import EvalResult, action_space_of, evaluate_agent
 from .policy import BCPolicy
 from .protocols import BCProtocol
+
+if TYPE_CHECKING:
+    from spark_gym.envs import Vectorization
 
 LOG = logging.getLogger(__name__)
 
@@ -199,6 +202,7 @@ def run_bc(
     env_id: str | None = None,
     out_dir: str | os.PathLike = "runs/bc",
     num_envs: int = 5,
+    vectorization: Vectorization = "sync",
     device: str = "cpu",
     cache_dir: str | os.PathLike | None = None,
     progress: bool = True,
@@ -215,14 +219,21 @@ def run_bc(
         env_id: the task; checked against the demos (default: the demos' env).
         out_dir: where ``results.json`` and ``curves.png`` go.
         num_envs: envs per evaluation batch.
+        vectorization: how the online evaluations step their envs: ``"sync"`` (default) or ``"async"`` (one spawned
+            process per env); the results are the same (see :func:`~spark_gym.bc.evaluate_agent` for the timings).
         device: encoder device.
         cache_dir: the feature cache folder.
         progress: a progress bar over training.
+
+    Raises:
+        ValueError: bad input, named with its fix (an unknown ``vectorization`` before anything runs).
     """
     from spark_gym.demos.storage import read_meta
+    from spark_gym.envs.vector import check_vectorization
 
     from .report import plot_curves, result_line
 
+    check_vectorization(vectorization, "run_bc: vectorization")
     started = time.perf_counter()
     env_id = env_id or read_meta(demos).env_id
     loaded = _load_encoder(encoder, protocol, device)
@@ -235,7 +246,8 @@ def run_bc(
         centre_crop=None if loaded is None else protocol.centre_crop,
     )  # fmt: skip
     out = Path(out_dir)
-    seeds, agents = _train_seeds(x, y, protocol, template, out, num_envs=num_envs, progress=progress)
+    seeds, agents = _train_seeds(x, y, protocol, template, out, num_envs=num_envs, vectorization=vectorization,
+                                 progress=progress)  # fmt: skip
     best, final = [s.best for s in seeds], [s.final for s in seeds]
     result = BCResult(
         env_id=env_id,
@@ -273,8 +285,9 @@ def _load_encoder(encoder: str | Any | None, protocol: BCProtocol, device: str) 
 
 
 def _train_seeds(
-    x: np.ndarray, y: np.ndarray, protocol: BCProtocol, template: BCAgent, out: Path, *, num_envs: int, progress: bool
-) -> tuple[list[SeedResult], list[str]]:
+    x: np.ndarray, y: np.ndarray, protocol: BCProtocol, template: BCAgent, out: Path, *, num_envs: int,
+    vectorization: Vectorization, progress: bool,
+) -> tuple[list[SeedResult], list[str]]:  # fmt: skip
     """Train and evaluate a policy per seed of ``protocol``; save each final agent under ``out/agents/seed-<s>``.
 
     Returns:
@@ -284,7 +297,8 @@ def _train_seeds(
 
     def evaluate_at(policy: BCPolicy) -> EvalResult:
         agent = BCAgent(policy, template.config, encoder)
-        return evaluate_agent(agent, episodes=protocol.eval_episodes, num_envs=num_envs, horizon=protocol.horizon)
+        return evaluate_agent(agent, episodes=protocol.eval_episodes, num_envs=num_envs, horizon=protocol.horizon,
+                              vectorization=vectorization)  # fmt: skip
 
     total, _ = _eval_points(protocol)
     bar = _bar(progress, total * len(protocol.seeds), template.config.env_id)

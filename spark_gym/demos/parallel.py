@@ -1,31 +1,28 @@
 """Ordered parallel map over spawned worker processes (one simulator per process).
 
-Workers are started with ``spawn``: MuJoCo's EGL context hangs forever in a ``fork``-ed child of a
-process that has rendered, and hung workers outlive their parent. Each worker asks the kernel to kill it when its
-parent dies (Linux ``PR_SET_PDEATHSIG``), so a ``kill -9`` of the parent leaves no worker (and so no resource
-tracker, which exits when the last process holding its pipe is gone) behind.
+Workers follow the rules of :mod:`spark_gym.processes`: started with ``spawn`` (MuJoCo's EGL context hangs forever
+in a ``fork``-ed child of a process that has rendered, and hung workers outlive their parent); each asks the kernel
+to kill it when its parent dies (Linux ``PR_SET_PDEATHSIG``), so a ``kill -9`` of the parent leaves no worker (and
+so no resource tracker, which exits when the last process holding its pipe is gone) behind; and each keeps its
+torch / OpenMP / renderer threads to its share of the cores (``cores // workers``, at least 1).
 """
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import multiprocessing
 import os
-import signal
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
+from spark_gym.processes import SPAWN, available_cores, start_worker, thread_share
+
 
 def default_workers() -> int:
     """One worker per core this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
+    return available_cores()
 
 
 def check_workers(workers: Any) -> int:
@@ -47,9 +44,10 @@ def ordered_map(
 ) -> Iterator[Any]:
     """``fn(item)`` for each item, yielded in the order of ``items``, computed by ``workers`` processes.
 
-    ``initializer(*initargs)`` runs once per worker (there it builds the env); with ``workers=1`` everything
-    runs in this process. At most ``2 * workers`` items are in flight, so ``items`` may be endless: stop
-    iterating (or close the generator) and the pool shuts down, cancelling what has not started.
+    ``initializer(*initargs)`` runs once per worker (there it builds the env), after the worker has limited its
+    threads to ``thread_share(workers)``; with ``workers=1`` everything runs in this process (its threads
+    untouched). At most ``2 * workers`` items are in flight, so ``items`` may be endless: stop iterating (or close
+    the generator) and the pool shuts down, cancelling what has not started.
     """
     if workers == 1:
         initializer(*initargs)
@@ -59,9 +57,9 @@ def ordered_map(
         finally:
             _release_worker_state()
         return
-    context = multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context(SPAWN)
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_start_worker,
-                               initargs=(os.getpid(), initializer, *initargs))  # fmt: skip
+                               initargs=(os.getpid(), thread_share(workers), initializer, *initargs))  # fmt: skip
     pending: deque[Future] = deque()
     source = iter(items)
     try:
@@ -82,25 +80,13 @@ def ordered_map(
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _start_worker(parent: int, initializer: Callable[..., None], *initargs: Any) -> None:
-    """Die with the parent, then run the real initializer."""
-    die_with_parent(parent)
+def _start_worker(parent: int, threads: int, initializer: Callable[..., None], *initargs: Any) -> None:
+    """Die with the parent and keep to ``threads`` threads (``spark_gym.processes``), then run the real initializer.
+
+    The kill signal follows the parent *thread* that started the worker: ``ordered_map`` must be driven by a thread
+    that outlives its workers (the main thread, in every caller here)."""
+    start_worker(parent, threads)
     initializer(*initargs)
-
-
-def die_with_parent(parent: int) -> bool:
-    """Have the kernel SIGKILL this process when ``parent`` exits (Linux); ``False`` where unsupported.
-
-    The signal follows the parent *thread* that started the worker: ``ordered_map`` must be driven by a thread
-    that outlives its workers (the main thread, in every caller here).
-    """
-    name = ctypes.util.find_library("c")
-    prctl = getattr(ctypes.CDLL(name), "prctl", None) if name else None
-    if prctl is None or prctl(1, int(signal.SIGKILL), 0, 0, 0) != 0:  # 1 = PR_SET_PDEATHSIG
-        return False
-    if os.getppid() != parent:  # the parent died before the request took effect
-        os._exit(1)
-    return True
 
 
 _RELEASERS: list[Callable[[], None]] = []

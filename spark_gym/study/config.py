@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from .launch import LaunchConfig
 from .steps import PostTraining
@@ -60,6 +60,10 @@ class StudyConfig:
     """Also fit the ridge probe (features -> true state) per condition and task."""
     num_envs: int = 10
     """Envs per BC evaluation batch (one batched encoder forward per step)."""
+    vectorization: Literal["sync", "async"] = "sync"
+    """How BC's evaluations step their envs: in the task's process (``sync``) or one spawned process each
+    (``async``). The results are the same, so it is not part of a task's spec (a rerun under the other mode skips
+    finished tasks); on a 2-core CPU async was not faster (benchmarks/results/eval_speed.md)."""
     workers: int | None = None
     """Processes for demo collection and rendering (default: one per core)."""
     threads: int | None = None
@@ -95,9 +99,10 @@ class StudyConfig:
             raise ValueError(f"StudyConfig.conditions={self.conditions!r} repeats a condition")
         from spark_gym.bc.protocols import check_cameras
         from spark_gym.envs.rendering import RENDER_QUALITIES
+        from spark_gym.envs.vector import check_vectorization
 
         check_cameras(self.cameras, "StudyConfig.cameras", "or None")
-
+        check_vectorization(self.vectorization, "StudyConfig.vectorization")
         if self.render_quality not in RENDER_QUALITIES:
             raise ValueError(f"StudyConfig.render_quality={self.render_quality!r}: use one of {RENDER_QUALITIES}")
         if self.device != "cpu" and not self.device.startswith("cuda"):

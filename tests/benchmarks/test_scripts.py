@@ -146,6 +146,15 @@ def test_bc_speed(tmp_path):
     )
 
 
+def test_eval_speed(tmp_path):
+    out = tmp_path / "e.json"
+    run("eval_speed.py", "--env-ids", "SparkGym/Metaworld-reach-v0", "--encoder", "vit-micro-random", "--image-size",
+        "32", "--num-envs", "2", "--steps", "3", "--rounds", "1", "--no-oracle", "--out", str(out))  # fmt: skip
+    (row,) = json.loads(out.read_text())["results"]
+    assert row["same_returns"] and row["forwards_per_step"] == {"sync": 1.0, "async": 1.0}
+    assert row["sync_step_ms"] > 0 and row["async_build_s"] > 0 and out.with_suffix(".md").read_text().count("|") > 20
+
+
 def test_gpu_wrapper_script_runs_on_a_cpu(tmp_path):
     out = tmp_path / "w.json"
     run(

@@ -141,6 +141,8 @@ def test_bad_study_configurations(tmp_path):
         run_study(replace(tiny(tmp_path), tasks=()))
     with pytest.raises(ValueError, match=r"threads=0: give an int >= 1"):
         run_study(replace(tiny(tmp_path), threads=0))
+    with pytest.raises(ValueError, match=r"StudyConfig.vectorization='parallel' is not a vectorization mode"):
+        run_study(replace(tiny(tmp_path), vectorization="parallel"))
     with pytest.raises(ValueError, match=r"PostTraining.video='kinetics' is unknown; use one of 'corpus', 'demos'"):
         PostTraining(video="kinetics")
     with pytest.raises(ValueError, match=r"corpus_tasks=0 must be >= 1"):
