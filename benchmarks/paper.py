@@ -68,9 +68,9 @@ class Args:
     """Run folder (default ``runs/paper-<profile>``)."""
     publish: bool = True
     """Copy the tables, JSON and plots to benchmarks/results/."""
-    vectorization: Literal["sync", "async"] = "sync"
-    """BC evaluation envs in each task's process (sync) or one spawned process each (async: for machines with more
-    cores than this 2-core CPU, where it was not faster; benchmarks/results/eval_speed.md)."""
+    vectorization: Literal["auto", "sync", "async"] = "auto"
+    """BC evaluation envs in each task's process (sync), one spawned process each (async), or auto (async for pixels
+    from 200 vector steps on 2+ cores; benchmarks/results/eval_speed.md)."""
     launch: LaunchConfig = field(default_factory=LaunchConfig)
     """Where the tasks of every study run (``--launch.launcher ray --launch.address auto``: a Ray cluster); the
     encoders' studies run as one graph."""

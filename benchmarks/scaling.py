@@ -88,7 +88,7 @@ class Args:
     """Per-core CPU costs for the estimate: ``cpu``, the measured wall time x this process's CPU share (what a core
     of its own would take: the 2 cores here are shared with other jobs), or ``wall``, as measured."""
     model: Annotated[Assumptions, OmitArgPrefixes] = field(default_factory=Assumptions)
-    """The estimate's assumptions (MFU, peak, cores per GPU and per task, the Ray overhead placeholder)."""
+    """The estimate's assumptions (MFU, peak, cores per GPU and per task, the measured Ray overhead)."""
     out: str = str(RESULTS / "scaling.json")
     """JSON output (the markdown goes beside it); with ``--no-measure`` also the input."""
 
@@ -387,7 +387,8 @@ def assumptions(args: Args, machine: dict) -> list[str]:
         f"same seeded demos), on {m.demo_cores} worker cores; every episode counted at the full horizon per camera, "
         "each frame at the full env-step cost (upper bounds). Each BC task re-encodes its demo frames (the cache is "
         "shared in fact).",
-        f"Ray per-task overhead: {m.ray_task_overhead_s:g} s, a PLACEHOLDER until it is measured.",
+        f"Ray per-task overhead: {m.ray_task_overhead_s:g} s (benchmarks/launcher_overhead.py measured 0.21 s: a 1-CPU "
+        "local Ray cluster against the local launcher on 16 tasks of a reduced cpu-quick study).",
         "Scheduling model: greedy list scheduling (event-driven, non-preemptive, with backfilling) over pooled GPUs "
         "and cores of one task per post-training run (1 GPU), per task's demos and per (encoder, condition, task, "
         "seed) BC task; priority post-training, then demos, then BC, the longest first. A BC task waits for its "
@@ -451,8 +452,9 @@ def markdown(record: dict) -> str:
     ]  # fmt: skip
     if "sensitivity" in record:
         what_if = record["sensitivity"]
-        lines += ["", f"What if each BC task stepped its evaluation envs over {what_if['bc_cores']} cores (an async "
-                  "vector env; spark_gym steps them in one process now), all else equal (its policy training then "
+        lines += ["", f"What if each BC task stepped its evaluation envs over {what_if['bc_cores']} cores (async "
+                  f"evaluation with LaunchConfig.bc_cpus={what_if['bc_cores']}; the default, 1, steps them one after "
+                  "another in one process), all else equal (its policy training then "
                   "holds them all for one core's work):", "",
                   "| " + " | ".join(ESTIMATE_COLUMNS) + " |", "|---" * len(ESTIMATE_COLUMNS) + "|",
                   *("| " + " | ".join(line) + " |" for line in estimate_lines(what_if["estimate"])), "",

@@ -41,10 +41,11 @@ class Assumptions:
     demo_cores: int = 16
     """CPU cores a demo-collection task uses (``collect_demos`` workers)."""
     bc_cores: int = 1
-    """CPU cores a BC task uses: spark_gym's evaluation steps a sync vector env in one process."""
-    ray_task_overhead_s: float = 0.5
-    """PLACEHOLDER per-task Ray overhead, seconds (scheduling, process and encoder start); a separate measurement
-    will replace it."""
+    """CPU cores a BC task uses: ``LaunchConfig.bc_cpus`` (default 1: its evaluation then steps a sync vector env)."""
+    ray_task_overhead_s: float = 0.21
+    """Per-task Ray overhead, seconds (scheduling, a worker process, imports, the cluster's start spread over the
+    tasks): measured by benchmarks/launcher_overhead.py (a 1-CPU local Ray cluster against the local launcher, 16
+    tasks; benchmarks/results/launcher_overhead.md)."""
 
 
 # -- the sweep ---------------------------------------------------------------------------------------------------------

@@ -81,6 +81,23 @@ def die_with_parent(parent: int) -> bool:
     return True
 
 
+def check_not_bootstrapping(what: str) -> None:
+    """Raise ``RuntimeError`` if this is a spawned worker still importing the parent's main script.
+
+    A spawned worker re-runs the top level of the script that started it; a script that calls the library there,
+    outside ``if __name__ == "__main__":``, would redo its whole job in every worker before multiprocessing itself
+    refused the nested start. Entry points that start workers (``run_bc``, ``evaluate_agent``, ``collect_demos``,
+    ``run_study``) call this first, so the worker stops at once with the fix.
+    """
+    import multiprocessing.process
+
+    if getattr(multiprocessing.process.current_process(), "_inheriting", False):
+        raise RuntimeError(
+            f"{what} was called while a spawned worker process imported your script's main module: put the call "
+            'under `if __name__ == "__main__":` (spark_gym starts rendering and evaluation workers with spawn)'
+        )
+
+
 def start_worker(parent: int, threads: int) -> None:
     """What every worker runs before its own work: die with ``parent``, then keep to ``threads`` threads."""
     die_with_parent(parent)

@@ -35,3 +35,21 @@ def test_invalid_input():
             thread_share(bad)
         with pytest.raises(ValueError, match=r"limit_threads: threads=.* must be an int >= 1"):
             limit_threads(bad)
+
+
+def test_a_spawned_worker_importing_an_unguarded_script_stops_at_once_with_the_fix(tmp_path):
+    import subprocess
+    import sys
+
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        "import multiprocessing, os\n"
+        "from spark_gym.processes import check_not_bootstrapping\n"
+        "check_not_bootstrapping('run_bc')  # top level, no __main__ guard: the spawned child runs this too\n"
+        "worker = multiprocessing.get_context('spawn').Process(target=os.getpid)\n"
+        "worker.start(); worker.join(); print('exit code', worker.exitcode)\n"
+    )
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, check=True)
+    assert done.stdout.strip() == "exit code 1"  # the parent passed the check; its worker did not
+    assert "run_bc was called while a spawned worker process imported your script's main module" in done.stderr
+    assert 'under `if __name__ == "__main__":`' in done.stderr

@@ -38,7 +38,7 @@ def bc(
     oracle: bool = False,
     out_dir: str = "runs/bc",
     num_envs: int = 5,
-    vectorization: Literal["sync", "async"] = "sync",
+    vectorization: Literal["auto", "sync", "async"] = "auto",
     device: str = "cpu",
     cache_dir: str | None = None,
     progress: bool = True,
@@ -56,7 +56,8 @@ def bc(
         out_dir: where ``results.json``, ``curves.png`` and the agents go.
         num_envs: envs per evaluation batch.
         vectorization: evaluation envs in this process (sync) or one spawned process each (async); the same
-            results either way, and on a 2-core CPU async was not faster (benchmarks/results/eval_speed.md).
+            results either way; auto: async for pixels from 200 vector steps on 2+ cores, where it was faster
+            (benchmarks/results/eval_speed.md).
         device: encoder device.
         cache_dir: the feature cache folder.
         progress: a progress bar over training.

@@ -19,7 +19,7 @@ from .agent import BCAgent
 from .protocols import BCProtocol
 
 if TYPE_CHECKING:
-    from spark_gym.envs import Vectorization
+    from spark_gym.envs import EvalVectorization
 
 EVAL_SEED_BASE = 10_000
 
@@ -56,7 +56,7 @@ def evaluate_agent(
     episodes: int,
     num_envs: int = 5,
     horizon: int | None = None,
-    vectorization: Vectorization = "sync",
+    vectorization: EvalVectorization = "auto",
     workers: int | None = None,
 ) -> EvalResult:
     """Roll ``agent`` out for ``episodes`` seeded episodes (seeds ``EVAL_SEED_BASE + i``), ``num_envs`` at a time.
@@ -69,32 +69,39 @@ def evaluate_agent(
         episodes: rollouts to run.
         num_envs: envs stepped together.
         horizon: steps per episode (default: the env's ``max_episode_steps``).
-        vectorization: ``"sync"`` (default: every env in this process) or ``"async"`` (one spawned process per
-            env, at most ``workers`` stepping at once, each on its share of the cores' threads). The episodes are the
-            same either way; only the time differs. Sync is the default because async was not faster where it was
-            measured (benchmarks/eval_speed.py, benchmarks/results/eval_speed.md: a 2-core CPU rendering in
-            software (llvmpipe), shared with other jobs; 10 envs x 200 steps, 64 px, ``vit-mini-sim`` features, 1
-            torch thread in the parent, 2 async envs stepping at once with 1 thread each). Sync against async, ms
-            per vector step and wall s: Meta-World assembly 202 vs 220 ms, 49 vs 68 s; Kitchen micro-open 648 vs
-            704 ms, 153 vs 177 s; DMC walker-walk 99 vs 77 ms, 25 vs 24 s; an oracle-state agent 7 vs 9 ms, 3 vs
-            9 s. Earlier runs under heavier load spread both ways (Kitchen 1251 vs 666 ms once, DMC 94 vs 140 ms),
-            never giving async a steady lead, while its process start per env always costs (build and reset 21 vs
-            8 s on Meta-World, 2-3 s more to close). With two cores the parent's encoder and llvmpipe's own threads
-            already keep the machine busy, and workers add round trips. Machines with more cores should gain (not
-            measured): pass ``"async"`` there and rerun the benchmark.
+        vectorization: ``"sync"`` (every env in this process), ``"async"`` (one spawned process per env, at most
+            ``workers`` stepping at once, each on its share of the cores' threads) or ``"auto"`` (default: async for
+            a pixel agent when two envs can step at once and the evaluation has at least 200 vector steps, else
+            sync; :func:`spark_gym.envs.vector.resolve_vectorization`). The episodes are the same either way; only
+            the time differs. Measured on a quiet 2-core CPU (benchmarks/eval_speed.py, 10 envs x 200 steps, 64 px,
+            ``vit-mini-sim`` features, 1 torch thread here, 2 async envs stepping at once with 1 thread each), sync
+            against async per vector step: Meta-World assembly 165 vs 113 ms (wall 1.26x faster async), Kitchen
+            micro-open 582 vs 326 ms (1.66x), DMC walker-walk 76 vs 60 ms (1.03x); an oracle-state agent renders
+            nothing and async's round trips made it 0.34x as fast. Under other jobs' load async lost its lead.
         workers: async only: envs stepping at once (default: one per core).
 
     Raises:
         ValueError: an unknown ``vectorization``.
     """
-    from spark_gym.envs.vector import check_vectorization
+    from spark_gym.processes import check_not_bootstrapping
 
-    check_vectorization(vectorization, "evaluate_agent: vectorization")
+    check_not_bootstrapping("evaluate_agent")
+    from spark_gym.envs.vector import EVAL_VECTORIZATIONS, check_vectorization, resolve_vectorization
+
+    check_vectorization(vectorization, "evaluate_agent: vectorization", EVAL_VECTORIZATIONS)
     num_envs = max(1, min(num_envs, episodes))
-    envs = agent.make_envs(num_envs, vectorization=vectorization, workers=workers)
+    if horizon is None:
+        import gymnasium as gym
+
+        import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids)
+
+        horizon = agent.config.env_kwargs.get("max_episode_steps") or gym.spec(agent.config.env_id).max_episode_steps
+    steps = math.ceil(episodes / num_envs) * (horizon or 0)
+    mode = resolve_vectorization(vectorization, pixels=agent.config.inputs != "oracle-state", vector_steps=steps,
+                                 workers=workers)  # fmt: skip
+    envs = agent.make_envs(num_envs, vectorization=mode, workers=workers)
     records: list[dict[str, Any]] = []
     try:
-        horizon = horizon or envs.unwrapped.get_attr("spec")[0].max_episode_steps  # the sub-envs' TimeLimit
         for start in range(0, episodes, num_envs):
             seeds = [EVAL_SEED_BASE + start + j for j in range(num_envs)]
             obs, info = envs.reset(seed=seeds)

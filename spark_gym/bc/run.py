@@ -22,7 +22,7 @@ from .policy import BCPolicy
 from .protocols import BCProtocol
 
 if TYPE_CHECKING:
-    from spark_gym.envs import Vectorization
+    from spark_gym.envs import EvalVectorization
 
 LOG = logging.getLogger(__name__)
 
@@ -202,7 +202,8 @@ def run_bc(
     env_id: str | None = None,
     out_dir: str | os.PathLike = "runs/bc",
     num_envs: int = 5,
-    vectorization: Vectorization = "sync",
+    vectorization: EvalVectorization = "auto",
+    eval_workers: int | None = None,
     device: str = "cpu",
     cache_dir: str | os.PathLike | None = None,
     progress: bool = True,
@@ -219,8 +220,10 @@ def run_bc(
         env_id: the task; checked against the demos (default: the demos' env).
         out_dir: where ``results.json`` and ``curves.png`` go.
         num_envs: envs per evaluation batch.
-        vectorization: how the online evaluations step their envs: ``"sync"`` (default) or ``"async"`` (one spawned
-            process per env); the results are the same (see :func:`~spark_gym.bc.evaluate_agent` for the timings).
+        vectorization: how the online evaluations step their envs: ``"auto"`` (default), ``"sync"`` or ``"async"``
+            (one spawned process per env); the results are the same (:func:`~spark_gym.bc.evaluate_agent` says
+            what ``auto`` picks and the timings behind it).
+        eval_workers: async evaluations: envs stepping at once (default: one per core).
         device: encoder device.
         cache_dir: the feature cache folder.
         progress: a progress bar over training.
@@ -228,12 +231,15 @@ def run_bc(
     Raises:
         ValueError: bad input, named with its fix (an unknown ``vectorization`` before anything runs).
     """
+    from spark_gym.processes import check_not_bootstrapping
+
+    check_not_bootstrapping("run_bc")
     from spark_gym.demos.storage import read_meta
-    from spark_gym.envs.vector import check_vectorization
+    from spark_gym.envs.vector import EVAL_VECTORIZATIONS, check_vectorization
 
     from .report import plot_curves, result_line
 
-    check_vectorization(vectorization, "run_bc: vectorization")
+    check_vectorization(vectorization, "run_bc: vectorization", EVAL_VECTORIZATIONS)
     started = time.perf_counter()
     env_id = env_id or read_meta(demos).env_id
     loaded = _load_encoder(encoder, protocol, device)
@@ -247,7 +253,7 @@ def run_bc(
     )  # fmt: skip
     out = Path(out_dir)
     seeds, agents = _train_seeds(x, y, protocol, template, out, num_envs=num_envs, vectorization=vectorization,
-                                 progress=progress)  # fmt: skip
+                                 eval_workers=eval_workers, progress=progress)  # fmt: skip
     best, final = [s.best for s in seeds], [s.final for s in seeds]
     result = BCResult(
         env_id=env_id,
@@ -286,7 +292,7 @@ def _load_encoder(encoder: str | Any | None, protocol: BCProtocol, device: str) 
 
 def _train_seeds(
     x: np.ndarray, y: np.ndarray, protocol: BCProtocol, template: BCAgent, out: Path, *, num_envs: int,
-    vectorization: Vectorization, progress: bool,
+    vectorization: EvalVectorization, eval_workers: int | None, progress: bool,
 ) -> tuple[list[SeedResult], list[str]]:  # fmt: skip
     """Train and evaluate a policy per seed of ``protocol``; save each final agent under ``out/agents/seed-<s>``.
 
@@ -298,7 +304,7 @@ def _train_seeds(
     def evaluate_at(policy: BCPolicy) -> EvalResult:
         agent = BCAgent(policy, template.config, encoder)
         return evaluate_agent(agent, episodes=protocol.eval_episodes, num_envs=num_envs, horizon=protocol.horizon,
-                              vectorization=vectorization)  # fmt: skip
+                              vectorization=vectorization, workers=eval_workers)  # fmt: skip
 
     total, _ = _eval_points(protocol)
     bar = _bar(progress, total * len(protocol.seeds), template.config.env_id)

@@ -202,6 +202,9 @@ def collect_demos(
         ValueError: bad arguments (unknown env id, episodes <= 0, unwritable output, unknown camera...).
         RuntimeError: the expert succeeds too rarely to reach ``episodes`` within ``max_attempts``.
     """
+    from spark_gym.processes import check_not_bootstrapping
+
+    check_not_bootstrapping("collect_demos")
     env_id = resolve_env_id(env)
     episodes = check_positive_int(episodes, "episodes", "demos to keep, e.g. 25")
     workers = check_workers(workers)

@@ -16,6 +16,14 @@ if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
 from .registration import ENV_IDS, register_envs
-from .vector import VECTORIZATIONS, Vectorization, make_vector_env
+from .vector import EVAL_VECTORIZATIONS, VECTORIZATIONS, EvalVectorization, Vectorization, make_vector_env
 
-__all__ = ["ENV_IDS", "VECTORIZATIONS", "Vectorization", "make_vector_env", "register_envs"]
+__all__ = [
+    "ENV_IDS",
+    "EVAL_VECTORIZATIONS",
+    "VECTORIZATIONS",
+    "EvalVectorization",
+    "Vectorization",
+    "make_vector_env",
+    "register_envs",
+]

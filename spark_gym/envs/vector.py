@@ -19,14 +19,43 @@ from spark_gym.processes import SPAWN, available_cores, start_worker, thread_sha
 
 Vectorization = Literal["sync", "async"]
 VECTORIZATIONS: tuple[str, ...] = ("sync", "async")
+EvalVectorization = Literal["auto", "sync", "async"]
+EVAL_VECTORIZATIONS: tuple[str, ...] = ("auto", "sync", "async")
+AUTO_ASYNC_MIN_STEPS = 200
+"""``auto`` goes async from this many vector steps per evaluation: where async's extra process starts were paid
+back on a quiet 2-core CPU (10 envs, 64 px: after 43 steps on Meta-World, at once on Kitchen, after 171 on DMC;
+benchmarks/results/eval_speed.md)."""
 
 
-def check_vectorization(value: Any, argument: str = "vectorization") -> str:
-    """``value`` if it is one of ``VECTORIZATIONS``, else a ``ValueError`` naming ``argument`` and the modes."""
-    if not isinstance(value, str) or value not in VECTORIZATIONS:
-        modes = ", ".join(map(repr, VECTORIZATIONS))
-        raise ValueError(f"{argument}={value!r} is not a vectorization mode; use one of {modes}")
+def check_vectorization(value: Any, argument: str = "vectorization", modes: tuple[str, ...] = VECTORIZATIONS) -> str:
+    """``value`` if it is one of ``modes``, else a ``ValueError`` naming ``argument`` and the modes."""
+    if not isinstance(value, str) or value not in modes:
+        listed = ", ".join(map(repr, modes))
+        raise ValueError(f"{argument}={value!r} is not a vectorization mode; use one of {listed}")
     return value
+
+
+def resolve_vectorization(
+    vectorization: str, *, pixels: bool, vector_steps: int, workers: int | None = None
+) -> Vectorization:
+    """``"sync"`` or ``"async"`` for an evaluation; ``"auto"`` picks what was faster where it was measured.
+
+    ``auto`` is async when the envs render (``pixels``), at least two of them can step at once (``workers``, default
+    one per core) and the evaluation runs at least :data:`AUTO_ASYNC_MIN_STEPS` vector steps; sync otherwise. On a
+    quiet 2-core CPU async was 1.26x (Meta-World), 1.66x (Kitchen) and 1.03x (DMC) faster in wall time over 200
+    steps of 10 envs, and 0.34x for an oracle-state agent, which renders nothing (benchmarks/eval_speed.py).
+
+    Args:
+        vectorization: ``"auto"``, ``"sync"`` or ``"async"`` (the last two are returned as they are).
+        pixels: whether the envs render frames.
+        vector_steps: steps of the whole evaluation (batches x horizon).
+        workers: envs allowed to step at once (``None``: one per core).
+    """
+    check_vectorization(vectorization, "vectorization", EVAL_VECTORIZATIONS)
+    if vectorization != "auto":
+        return vectorization  # type: ignore[return-value]
+    parallel = available_cores() if workers is None else workers
+    return "async" if pixels and parallel >= 2 and vector_steps >= AUTO_ASYNC_MIN_STEPS else "sync"
 
 
 def make_vector_env(

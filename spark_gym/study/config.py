@@ -60,10 +60,11 @@ class StudyConfig:
     """Also fit the ridge probe (features -> true state) per condition and task."""
     num_envs: int = 10
     """Envs per BC evaluation batch (one batched encoder forward per step)."""
-    vectorization: Literal["sync", "async"] = "sync"
-    """How BC's evaluations step their envs: in the task's process (``sync``) or one spawned process each
-    (``async``). The results are the same, so it is not part of a task's spec (a rerun under the other mode skips
-    finished tasks); on a 2-core CPU async was not faster (benchmarks/results/eval_speed.md)."""
+    vectorization: Literal["auto", "sync", "async"] = "auto"
+    """How BC's evaluations step their envs: in the task's process (``sync``), one spawned process each (``async``),
+    or ``auto`` (async for pixels from 200 vector steps when the task has 2+ cores, where it was faster:
+    benchmarks/results/eval_speed.md). The results are the same, so it is not part of a task's spec (a rerun
+    under another mode skips finished tasks)."""
     workers: int | None = None
     """Processes for demo collection and rendering (default: one per core)."""
     threads: int | None = None
@@ -99,10 +100,10 @@ class StudyConfig:
             raise ValueError(f"StudyConfig.conditions={self.conditions!r} repeats a condition")
         from spark_gym.bc.protocols import check_cameras
         from spark_gym.envs.rendering import RENDER_QUALITIES
-        from spark_gym.envs.vector import check_vectorization
+        from spark_gym.envs.vector import EVAL_VECTORIZATIONS, check_vectorization
 
         check_cameras(self.cameras, "StudyConfig.cameras", "or None")
-        check_vectorization(self.vectorization, "StudyConfig.vectorization")
+        check_vectorization(self.vectorization, "StudyConfig.vectorization", EVAL_VECTORIZATIONS)
         if self.render_quality not in RENDER_QUALITIES:
             raise ValueError(f"StudyConfig.render_quality={self.render_quality!r}: use one of {RENDER_QUALITIES}")
         if self.device != "cpu" and not self.device.startswith("cuda"):

@@ -73,6 +73,9 @@ def run_study(cfg: StudyConfig) -> dict[str, Any]:
 def run_studies(cfgs: list[StudyConfig]) -> list[dict[str, Any]]:
     """Run several studies as one graph on the first study's launcher (a cluster runs their tasks side by side);
     return their records, in order. Each study writes its own results; see :func:`run_study`."""
+    from spark_gym.processes import check_not_bootstrapping
+
+    check_not_bootstrapping("run_studies")
     from spark_gym.encoders import load_encoder
 
     if not cfgs:

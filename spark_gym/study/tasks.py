@@ -168,7 +168,7 @@ def _bc(cfg: StudyConfig, task: Task, *, workers: int | None, progress: bool) ->
         run = protocol if camera is None else replace(protocol, camera=camera)
         target = folder if len(cameras) == 1 else folder / str(camera)
         results.append(run_bc(demos, run, encoder=encoder, out_dir=target, num_envs=spec["num_envs"],
-                              vectorization=cfg.vectorization, device=spec["device"],
+                              vectorization=cfg.vectorization, eval_workers=workers, device=spec["device"],
                               cache_dir=Path(cfg.out_dir) / "cache", progress=progress).to_dict())  # fmt: skip
     return {"encoder": encoder_spec, "results": results, "outputs": [str(folder)]}
 

@@ -72,7 +72,7 @@ def test_run_bc_threads_the_option_through_to_its_evaluations(tmp_path):
 
 def test_invalid_input(tmp_path):
     a = agent(oracle=True)
-    message = r"vectorization='parallel' is not a vectorization mode; use one of 'sync', 'async'"
+    message = r"vectorization='parallel' is not a vectorization mode; use one of 'auto', 'sync', 'async'"
     with pytest.raises(ValueError, match=f"evaluate_agent: {message}"):
         evaluate_agent(a, episodes=1, vectorization="parallel")
     with pytest.raises(ValueError, match=f"run_bc: {message}"):  # before anything runs: there are no demos

@@ -312,3 +312,15 @@ def test_render_quality(tmp_path):
     assert row["env_id"] == "SparkGym/Metaworld-reach-v0" and row["pixel_mean_abs_diff"] > 0  # shadows on vs off
     assert row["ratio"] == pytest.approx(row["feature_distance_fast_full"] / row["feature_distance_lag"])
     assert "| SparkGym/Metaworld-reach-v0 |" in out.with_suffix(".md").read_text()
+
+
+@pytest.mark.slow
+def test_launcher_overhead(tmp_path):
+    out = tmp_path / "l.json"
+    run("launcher_overhead.py", "--tasks", "SparkGym/Metaworld-reach-v0", "--encoder", "vit-micro-random", "--seeds",
+        "1", "--demos", "1", "--epochs", "1", "--eval-episodes", "1", "--horizon", "10", "--post-steps", "1",
+        "--corpus-tasks", "2", "--launchers", "local", "ray-1cpu", "--out-dir", str(tmp_path / "runs"), "--out",
+        str(out))  # fmt: skip
+    local, ray = json.loads(out.read_text())["results"]
+    assert (local["launcher"], ray["launcher"]) == ("local", "ray-1cpu") and local["tasks"] == ray["tasks"] == 7
+    assert ray["rows_equal_local"] and ray["wall_s"] > 0 and "| ray-1cpu |" in out.with_suffix(".md").read_text()

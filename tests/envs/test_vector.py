@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from spark_gym.envs import make_vector_env
+from spark_gym.envs.vector import AUTO_ASYNC_MIN_STEPS, resolve_vectorization
 from spark_gym.processes import THREAD_VARIABLES, available_cores, thread_share
 
 ENV = "SparkGym/Metaworld-reach-v0"
@@ -77,6 +78,20 @@ def test_async_and_sync_envs_give_the_same_episodes_frame_for_frame():
     np.testing.assert_array_equal(traces["sync"][0], traces["async"][0])
     np.testing.assert_array_equal(traces["sync"][1], traces["async"][1])
     assert traces["sync"][0].std() > 0  # real frames, not blank ones
+
+
+def test_auto_is_async_only_for_long_pixel_evaluations_with_two_envs_stepping_at_once():
+    long, short = AUTO_ASYNC_MIN_STEPS, AUTO_ASYNC_MIN_STEPS - 1
+    assert resolve_vectorization("auto", pixels=True, vector_steps=long, workers=2) == "async"
+    assert resolve_vectorization("auto", pixels=True, vector_steps=short, workers=2) == "sync"  # starts not paid back
+    assert resolve_vectorization("auto", pixels=False, vector_steps=10 * long, workers=2) == "sync"  # oracle state
+    assert resolve_vectorization("auto", pixels=True, vector_steps=long, workers=1) == "sync"  # one at a time
+    default = "async" if available_cores() >= 2 else "sync"
+    assert resolve_vectorization("auto", pixels=True, vector_steps=long) == default
+    for mode in ("sync", "async"):  # explicit modes are kept
+        assert resolve_vectorization(mode, pixels=False, vector_steps=1, workers=1) == mode
+    with pytest.raises(ValueError, match=r"vectorization='fast' is not a vectorization mode; use one of 'auto', "):
+        resolve_vectorization("fast", pixels=True, vector_steps=long)
 
 
 def test_invalid_input():
