@@ -95,14 +95,14 @@ def main(args: Args) -> list[dict]:
             row["wall_over_local"] = round(row["wall_s"] / base["wall_s"], 3)
             row["seconds_per_task_over_local"] = round((row["wall_s"] - base["wall_s"]) / row["tasks"], 2)
         if "local" in records:
-            row["rows_equal_local"] = rows(records[row["launcher"]]) == rows(records["local"])
+            row["rows_equal_local"] = comparable_rows(records[row["launcher"]]) == comparable_rows(records["local"])
     write_results("launcher_overhead", args, rows, args.out, torch_threads_per_task=1)
     Path(args.out).with_suffix(".md").write_text(markdown(args, rows))
     print(markdown(args, rows))
     return rows
 
 
-def rows(record: dict) -> tuple[list, list]:
+def comparable_rows(record: dict) -> tuple[list, list]:
     """A study's runs and probe rows, its own folder out of the post-trained encoders' paths (each launcher ran in
     its own folder)."""
     out = record["meta"]["config"]["out_dir"]

@@ -56,7 +56,7 @@ def evaluate_agent(
     episodes: int,
     num_envs: int = 5,
     horizon: int | None = None,
-    vectorization: EvalVectorization = "auto",
+    vectorization: EvalVectorization = "sync",
     workers: int | None = None,
 ) -> EvalResult:
     """Roll ``agent`` out for ``episodes`` seeded episodes (seeds ``EVAL_SEED_BASE + i``), ``num_envs`` at a time.
@@ -69,10 +69,13 @@ def evaluate_agent(
         episodes: rollouts to run.
         num_envs: envs stepped together.
         horizon: steps per episode (default: the env's ``max_episode_steps``).
-        vectorization: ``"sync"`` (every env in this process), ``"async"`` (one spawned process per env, at most
-            ``workers`` stepping at once, each on its share of the cores' threads) or ``"auto"`` (default: async for
+        vectorization: ``"sync"`` (default: every env in this process), ``"async"`` (one spawned process per env,
+            at most ``workers`` stepping at once, each on its share of the cores' threads) or ``"auto"`` (async for
             a pixel agent when two envs can step at once and the evaluation has at least 200 vector steps, else
-            sync; :func:`spark_gym.envs.vector.resolve_vectorization`). The episodes are the same either way; only
+            sync; :func:`spark_gym.envs.vector.resolve_vectorization`). ``auto`` is the default of studies, the
+            paper tables and ``spark-gym bc``; here sync is, because a spawned worker re-runs the top level of the
+            calling script, so async needs ``if __name__ == "__main__":`` around the call (as gymnasium's and SB3's
+            subprocess vector envs do, which are not their defaults either). The episodes are the same either way; only
             the time differs. Measured on a quiet 2-core CPU (benchmarks/eval_speed.py, 10 envs x 200 steps, 64 px,
             ``vit-mini-sim`` features, 1 torch thread here, 2 async envs stepping at once with 1 thread each), sync
             against async per vector step: Meta-World assembly 165 vs 113 ms (wall 1.26x faster async), Kitchen

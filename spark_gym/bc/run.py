@@ -202,7 +202,7 @@ def run_bc(
     env_id: str | None = None,
     out_dir: str | os.PathLike = "runs/bc",
     num_envs: int = 5,
-    vectorization: EvalVectorization = "auto",
+    vectorization: EvalVectorization = "sync",
     eval_workers: int | None = None,
     device: str = "cpu",
     cache_dir: str | os.PathLike | None = None,
@@ -220,9 +220,9 @@ def run_bc(
         env_id: the task; checked against the demos (default: the demos' env).
         out_dir: where ``results.json`` and ``curves.png`` go.
         num_envs: envs per evaluation batch.
-        vectorization: how the online evaluations step their envs: ``"auto"`` (default), ``"sync"`` or ``"async"``
-            (one spawned process per env); the results are the same (:func:`~spark_gym.bc.evaluate_agent` says
-            what ``auto`` picks and the timings behind it).
+        vectorization: how the online evaluations step their envs: ``"sync"`` (default), ``"async"`` (one spawned
+            process per env: call it under ``if __name__ == "__main__":``) or ``"auto"``; the results are the same
+            (:func:`~spark_gym.bc.evaluate_agent` says what ``auto`` picks and the timings behind it).
         eval_workers: async evaluations: envs stepping at once (default: one per core).
         device: encoder device.
         cache_dir: the feature cache folder.

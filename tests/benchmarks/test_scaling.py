@@ -150,5 +150,6 @@ def test_no_measure_rebuilds_the_tables_from_a_results_file(tmp_path):
     )  # the measurement's, kept
     assert record["sweep"]["total"]["bc_runs"] == 1240 and "sensitivity" in record
     text = out.with_suffix(".md").read_text()
-    assert "ESTIMATE" in text and "PLACEHOLDER" in text and "| evaluation env steps |" in text
+    assert "ESTIMATE" in text and "| evaluation env steps |" in text
+    assert "Ray per-task overhead: 0.21 s (benchmarks/launcher_overhead.py measured" in text
     assert "| 1 | 16 |" in text and "| unbounded | unbounded |" in text

@@ -318,7 +318,7 @@ def test_render_quality(tmp_path):
 def test_launcher_overhead(tmp_path):
     out = tmp_path / "l.json"
     run("launcher_overhead.py", "--tasks", "SparkGym/Metaworld-reach-v0", "--encoder", "vit-micro-random", "--seeds",
-        "1", "--demos", "1", "--epochs", "1", "--eval-episodes", "1", "--horizon", "10", "--post-steps", "1",
+        "1", "--demos", "2", "--epochs", "1", "--eval-episodes", "1", "--horizon", "10", "--post-steps", "1",
         "--corpus-tasks", "2", "--launchers", "local", "ray-1cpu", "--out-dir", str(tmp_path / "runs"), "--out",
         str(out))  # fmt: skip
     local, ray = json.loads(out.read_text())["results"]
