@@ -6,17 +6,22 @@ loads gymnasium and numpy only; torch and the encoder load when a pipeline is bu
 - :class:`FeaturePipeline`: pixels -> policy input (layout, encoder, history, proprio), online and offline.
 - :class:`SparkObservationWrapper` / :class:`SparkVectorObservationWrapper`: thin shells over it.
 - :func:`resolve_layout` / :class:`PixelLayout`: where an observation space keeps its pixels and proprio.
+- :class:`FeatureKind` / :class:`FeatureLayout`: what a frame's feature is (CLS, pooled, tokens) and how a policy
+  input is arranged (for necks).
 """
 
 from __future__ import annotations
 
 from ._features import AUTO, PixelLayout, resolve_layout
+from ._kinds import FeatureKind, FeatureLayout
 from .observation import SparkObservationWrapper
 from .pipeline import FeaturePipeline, check_options
 from .vector import SparkVectorObservationWrapper
 
 __all__ = [
     "AUTO",
+    "FeatureKind",
+    "FeatureLayout",
     "FeaturePipeline",
     "PixelLayout",
     "SparkObservationWrapper",

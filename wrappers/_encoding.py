@@ -1,13 +1,16 @@
-"""Frames -> CLS features with a shared, frozen encoder."""
+"""Frames -> per-frame features (CLS, pooled or patch-token grid) with a shared, frozen encoder."""
 
 from __future__ import annotations
 
 import os
 import threading
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from ._kinds import FeatureKind
 
 _SHARED: dict[tuple[str, str], Any] = {}
 _LOCK = threading.Lock()
@@ -34,6 +37,8 @@ class FrameEncoder:
         dtype: ``"float32"`` or ``"bfloat16"`` autocast.
         channels_first: frames arrive (B, 3, H, W) rather than (B, H, W, 3).
         owner: the wrapper's name, for messages.
+        features: which output becomes a frame's feature (:class:`~spark_gym.wrappers.FeatureKind` or its spec:
+            ``"cls"``, ``"mean"``, ``"cls+mean"``, ``"tokens:KxK"``).
     """
 
     def __init__(
@@ -44,6 +49,7 @@ class FrameEncoder:
         dtype: str,
         channels_first: bool,
         owner: str,
+        features: str | FeatureKind = "cls",
     ) -> None:
         from spark_gym.encoders.encoder import SparkEncoder, dtype_name, parse_device, parse_dtype
 
@@ -58,13 +64,21 @@ class FrameEncoder:
         else:
             resolved = parse_device("cpu" if device is None else device)
             self.encoder = shared_encoder(encoder, str(resolved))
+        self.kind = FeatureKind.parse(features, owner)
+        self.kind.check_encoder(self.encoder, owner)
         self.device = str(self.encoder.device)
         self.dtype_name = dtype_name(self.dtype)
         self.channels_first = channels_first
 
     @property
     def embed_dim(self) -> int:
+        """D, the encoder's token width."""
         return self.encoder.embed_dim
+
+    @property
+    def feature_dim(self) -> int:
+        """F, one frame's feature width (D for ``cls`` and ``mean``, 2 D for ``cls+mean``, D K^2 for tokens)."""
+        return self.kind.dim(self.encoder.embed_dim)
 
     def __deepcopy__(self, memo: dict[int, Any]) -> FrameEncoder:
         """A copy that shares the encoder: wrapped envs copy without copying the model's weights."""
@@ -84,10 +98,11 @@ class FrameEncoder:
             )
         fingerprint = self.encoder.fingerprint(provenance=False)
         preprocess = self.encoder.preprocess_config.to_dict()  # a centre crop is not part of the spec
-        return (_by_spec, (spec, self.device, self.dtype_name, self.channels_first, fingerprint, preprocess))
+        args = (spec, self.device, self.dtype_name, self.channels_first, fingerprint, preprocess, self.kind.spec)
+        return (_by_spec, args)
 
     def __call__(self, frames: np.ndarray) -> np.ndarray:
-        """Encode frames: uint8 or [0, 1] float, (B, H, W, 3) or (B, 3, H, W) -> float32 (B, D)."""
+        """Encode frames: uint8 or [0, 1] float, (B, H, W, 3) or (B, 3, H, W) -> float32 (B, F)."""
         import torch
 
         batch = torch.from_numpy(np.ascontiguousarray(frames))
@@ -97,8 +112,30 @@ class FrameEncoder:
         elif self.channels_first:
             batch = batch.permute(0, 2, 3, 1)
         with torch.inference_mode():
-            cls = self.encoder(batch, dtype=self.dtype).cls
-        return cls.float().cpu().numpy()
+            features = self.kind.extract(self.encoder(batch, dtype=self.dtype))
+        return features.float().cpu().numpy()
+
+    def encode_views(self, views: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Several cameras' frames of the same B envs -> one float32 (B, F) per camera.
+
+        Views of one shape and dtype go through a single forward of C x B frames; views of different sizes get one
+        forward per shape (the encoder resizes every frame to its own input, so the features match either way).
+        """
+        if len(views) == 1:
+            return [self(views[0])]
+        groups: dict[tuple[Any, ...], list[int]] = {}
+        for index, view in enumerate(views):
+            groups.setdefault((view.shape, view.dtype.str), []).append(index)
+        out: list[np.ndarray | None] = [None] * len(views)
+        for members in groups.values():
+            encoded = self(np.concatenate([views[i] for i in members])) if len(members) > 1 else None
+            for position, index in enumerate(members):
+                if encoded is None:
+                    out[index] = self(views[index])
+                else:
+                    rows = len(views[index])
+                    out[index] = encoded[position * rows : (position + 1) * rows]
+        return [view for view in out if view is not None]
 
 
 def _loadable(spec: str) -> bool:
@@ -108,10 +145,11 @@ def _loadable(spec: str) -> bool:
 
 
 def _by_spec(spec: str, device: str, dtype: str, channels_first: bool, fingerprint: str,
-             preprocess: dict[str, Any]) -> FrameEncoder:  # fmt: skip
+             preprocess: dict[str, Any], features: str = "cls") -> FrameEncoder:  # fmt: skip
     from spark_gym.encoders.registry import PreprocessConfig
 
-    frames = FrameEncoder(spec, device=device, dtype=dtype, channels_first=channels_first, owner="unpickled wrapper")
+    frames = FrameEncoder(spec, device=device, dtype=dtype, channels_first=channels_first, owner="unpickled wrapper",
+                          features=features)  # fmt: skip
     if frames.encoder.preprocess_config.to_dict() != preprocess:
         frames.encoder = frames.encoder.with_preprocess(PreprocessConfig.from_dict(preprocess))
     if frames.encoder.fingerprint(provenance=False) != fingerprint:

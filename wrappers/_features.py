@@ -7,6 +7,7 @@ that a single env and a vector env compute features the same way.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,10 +15,12 @@ import numpy as np
 from gymnasium import spaces
 
 FUSIONS = ("concat", "flare")
+CAMERA_FUSIONS = ("concat", "mean")
 OUTPUTS = ("flat", "dict")
 AUTO = "auto"
 DEFAULT_PIXEL_KEYS = ("pixels", "image", "rgb")
 DEFAULT_PROPRIO_KEY = "proprio"
+CAMERA_PREFIX = "pixels/"  # a registered env observing several cameras: pixels/<camera> per camera
 
 
 @dataclass(frozen=True)
@@ -31,6 +34,7 @@ class PixelLayout:
         proprio_key: the Dict key of the proprioceptive vector, or ``None``.
         channels_first: the image is (3, H, W) rather than (H, W, 3).
         proprio_space: the space of the proprioceptive vector, or ``None``.
+        pixel_keys: every camera's image key, in fusion order (``(pixel_key,)`` for one camera).
     """
 
     source: str
@@ -38,9 +42,21 @@ class PixelLayout:
     proprio_key: str | None
     channels_first: bool
     proprio_space: spaces.Box | None
+    pixel_keys: tuple[str, ...] = ()
+
+    @property
+    def num_cameras(self) -> int:
+        return max(1, len(self.pixel_keys))
 
     def pixels(self, obs: Any) -> np.ndarray:
+        """The first camera's frames."""
         return obs[self.pixel_key] if self.source == "dict" else obs
+
+    def views(self, obs: Any) -> list[np.ndarray]:
+        """Every camera's frames, in ``pixel_keys`` order."""
+        if self.source != "dict":
+            return [obs]
+        return [obs[key] for key in self.pixel_keys]
 
     def proprio(self, obs: Any) -> np.ndarray | None:
         return None if self.proprio_key is None else obs[self.proprio_key]
@@ -78,7 +94,7 @@ def resolve_layout(
     space: spaces.Space,
     *,
     render_mode: str | None,
-    pixel_key: str | None,
+    pixel_key: str | Sequence[str] | None,
     proprio_key: str | None,
     owner: str,
     allow_render: bool = True,
@@ -88,7 +104,8 @@ def resolve_layout(
     Args:
         space: the (single-env) observation space.
         render_mode: the env's ``render_mode``; ``"rgb_array"`` allows frames from ``render()``.
-        pixel_key: Dict key of the image; ``None`` looks for ``pixels``/``image``/``rgb`` or the only image.
+        pixel_key: Dict key of the image, or a list of keys (several cameras, fused in that order); ``None`` looks
+            for ``pixels``/``image``/``rgb``, then the only image, then every ``pixels/<camera>`` key.
         proprio_key: Dict key of the proprioceptive vector; ``"auto"`` takes ``proprio`` when present;
             ``None`` uses none.
         owner: the wrapper's name, for messages.
@@ -123,26 +140,59 @@ def resolve_layout(
     return PixelLayout("render", None, None, False, None)
 
 
-def _resolve_dict(space: spaces.Dict, pixel_key: str | None, proprio_key: str | None, owner: str) -> PixelLayout:
+def _pixel_keys(space: spaces.Dict, pixel_key: str | Sequence[str] | None, owner: str) -> tuple[str, ...]:
+    """The image keys to encode: the given one(s), validated, or the default search."""
     keys = list(space.spaces)
     if pixel_key is None:
         images = [k for k in keys if _is_image(space[k]) or k in DEFAULT_PIXEL_KEYS]
         named = [k for k in DEFAULT_PIXEL_KEYS if k in keys]
+        cameras = [k for k in images if k.startswith(CAMERA_PREFIX)]
         if named:
-            pixel_key = named[0]
-        elif len(images) == 1:
-            pixel_key = images[0]
-        else:
-            raise ValueError(
-                f"{owner}: cannot tell which key of the observation Dict holds the image (keys: {keys}); "
-                "pass pixel_key=..."
-            )
-    elif pixel_key not in space.spaces:
-        raise ValueError(f"{owner}: pixel_key={pixel_key!r} is not in the observation Dict (keys: {keys})")
-    pixel_space = space[pixel_key]
-    if not isinstance(pixel_space, spaces.Box):
-        raise TypeError(f"{owner}: observation[{pixel_key!r}] is {type(pixel_space).__name__}, not an image Box")
-    channels_first = _image_channels_first(pixel_space, f"observation[{pixel_key!r}]", owner)
+            return (named[0],)
+        if len(images) == 1:
+            return (images[0],)
+        if cameras and len(cameras) == len(images):
+            return tuple(cameras)
+        raise ValueError(
+            f"{owner}: cannot tell which key of the observation Dict holds the image (keys: {keys}); "
+            "pass pixel_key=... (one key, or a list of keys for several cameras)"
+        )
+    if isinstance(pixel_key, str):
+        chosen: list[str] = [pixel_key]
+    elif isinstance(pixel_key, Sequence) and all(isinstance(k, str) for k in pixel_key):
+        chosen = list(pixel_key)
+    else:
+        raise TypeError(
+            f"{owner}: pixel_key must be a key or a list of keys of the observation Dict, got {pixel_key!r}"
+        )
+    if not chosen:
+        raise ValueError(f"{owner}: pixel_key=[] names no camera; pass at least one image key (keys: {keys})")
+    duplicates = sorted({k for k in chosen if chosen.count(k) > 1})
+    if duplicates:
+        raise ValueError(f"{owner}: pixel_key lists {duplicates} more than once; name each camera's key once")
+    for key in chosen:
+        if key not in space.spaces:
+            raise ValueError(f"{owner}: pixel_key={key!r} is not in the observation Dict (keys: {keys})")
+    return tuple(chosen)
+
+
+def _resolve_dict(
+    space: spaces.Dict, pixel_key: str | Sequence[str] | None, proprio_key: str | None, owner: str
+) -> PixelLayout:
+    keys = list(space.spaces)
+    pixel_keys = _pixel_keys(space, pixel_key, owner)
+    layouts = set()
+    for key in pixel_keys:
+        pixel_space = space[key]
+        if not isinstance(pixel_space, spaces.Box):
+            raise TypeError(f"{owner}: observation[{key!r}] is {type(pixel_space).__name__}, not an image Box")
+        layouts.add(_image_channels_first(pixel_space, f"observation[{key!r}]", owner))
+    if len(layouts) > 1:
+        raise ValueError(
+            f"{owner}: the cameras {list(pixel_keys)} mix channels-first and channels-last images; give every camera "
+            "the same layout"
+        )
+    channels_first = layouts.pop()
     if proprio_key == AUTO:
         proprio_key = DEFAULT_PROPRIO_KEY if DEFAULT_PROPRIO_KEY in space.spaces else None
     elif proprio_key is not None and proprio_key not in space.spaces:
@@ -156,10 +206,10 @@ def _resolve_dict(space: spaces.Dict, pixel_key: str | None, proprio_key: str | 
         if not isinstance(candidate, spaces.Box) or len(candidate.shape) != 1:
             raise ValueError(f"{owner}: observation[{proprio_key!r}] is {candidate}; proprioception must be a 1-D Box")
         proprio_space = candidate
-    return PixelLayout("dict", pixel_key, proprio_key, channels_first, proprio_space)
+    return PixelLayout("dict", pixel_keys[0], proprio_key, channels_first, proprio_space, pixel_keys)
 
 
-def validate_options(frame_stack: Any, fusion: Any, output: Any, owner: str) -> None:
+def validate_options(frame_stack: Any, fusion: Any, output: Any, owner: str, camera_fusion: Any = "concat") -> None:
     """Check the options both wrappers take, with errors that name the argument."""
     if isinstance(frame_stack, bool) or not isinstance(frame_stack, (int, np.integer)):
         raise TypeError(f"{owner}: frame_stack must be an int >= 1, got {frame_stack!r}")
@@ -169,6 +219,11 @@ def validate_options(frame_stack: Any, fusion: Any, output: Any, owner: str) -> 
         raise ValueError(f"{owner}: fusion={fusion!r} is unknown; use 'concat' or 'flare' (CortexBench's deltas)")
     if output not in OUTPUTS:
         raise ValueError(f"{owner}: output={output!r} is unknown; use 'flat' (one Box) or 'dict' (features, proprio)")
+    if camera_fusion not in CAMERA_FUSIONS:
+        raise ValueError(
+            f"{owner}: camera_fusion={camera_fusion!r} is unknown; use 'concat' (each camera's features side by side) "
+            "or 'mean' (their average)"
+        )
 
 
 def encoder_spec_string(encoder: Any, owner: str) -> str:

@@ -1,4 +1,4 @@
-"""``SparkObservationWrapper``: one env's pixels -> the encoder's compact CLS feature (+ proprio)."""
+"""``SparkObservationWrapper``: one env's pixels (one camera or several) -> encoder features (+ proprio)."""
 
 from __future__ import annotations
 
@@ -15,17 +15,19 @@ from .pipeline import FeaturePipeline, batch_one, unbatch
 class SparkObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Replace pixel observations with frozen-encoder features.
 
-    The observation becomes float32 ``(frame_stack * D + P,)``: the CLS features of the last
-    ``frame_stack`` frames (fused by ``concat`` or CortexBench's ``flare``), then the proprioceptive
-    vector when the env has one. Pixels come from an image Box observation, a Dict key, or
-    ``env.render()`` when the env renders ``rgb_array`` frames and observes no image.
+    The observation becomes float32 ``(frame_stack * C * F + P,)``: the features (width F: the CLS token by
+    default, see ``features``) of the last ``frame_stack`` frames of each of the C cameras (fused by ``concat``
+    or CortexBench's ``flare``), then the proprioceptive vector when the env has one. Pixels come from an image
+    Box observation, one or several Dict keys (``pixels/<camera>`` of a registered env made with
+    ``cameras=[...]``), or ``env.render()`` when the env renders ``rgb_array`` frames and observes no image.
 
     Args:
         env: the env to wrap.
         encoder: a preset name (``spark_gym.encoders.list_encoders()``), ``"hf:<id>"``, a saved encoder
             directory, or a loaded ``SparkEncoder`` (shared, never copied). Specs given as strings are
             loaded once per process and device and shared by every wrapper.
-        pixel_key: Dict key of the image; default ``pixels``/``image``/``rgb`` or the only image key.
+        pixel_key: Dict key of the image or a list of keys (cameras, fused in that order); default
+            ``pixels``/``image``/``rgb``, the only image key, or every ``pixels/<camera>`` key.
         proprio_key: Dict key of the proprioceptive vector; ``"auto"`` uses ``proprio`` when present,
             ``None`` none.
         frame_stack: number of frames whose features are fused (>= 1).
@@ -33,6 +35,8 @@ class SparkObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         device: ``"cpu"``, ``"cuda"``, ...; ``None`` keeps a loaded encoder's device (else CPU).
         dtype: ``"float32"`` or ``"bfloat16"`` (autocast).
         output: ``"flat"`` (one Box) or ``"dict"`` (``features`` and ``proprio``).
+        features: ``"cls"``, ``"mean"``, ``"cls+mean"`` or ``"tokens:KxK"`` (the patch grid pooled to K x K).
+        camera_fusion: ``"concat"`` or ``"mean"`` over the cameras.
 
     Example:
         >>> env = gym.make("InvertedPendulum-v5", render_mode="rgb_array")
@@ -55,6 +59,8 @@ class SparkObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         device: str | None = None,
         dtype: str = "float32",
         output: str = "flat",
+        features: str = "cls",
+        camera_fusion: str = "concat",
     ) -> None:
         owner = type(self).__name__
         if isinstance(env, gym.vector.VectorEnv):
@@ -64,7 +70,7 @@ class SparkObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.pipeline = FeaturePipeline(
             env.observation_space, encoder, num_envs=1, pixel_key=pixel_key, proprio_key=proprio_key,
             frame_stack=frame_stack, fusion=fusion, device=device, dtype=dtype, output=output,
-            render_mode=env.render_mode, allow_render=True, owner=owner,
+            features=features, camera_fusion=camera_fusion, render_mode=env.render_mode, allow_render=True, owner=owner,
         )  # fmt: skip
         gym.utils.RecordConstructorArgs.__init__(self, **self.pipeline.options())
         gym.Wrapper.__init__(self, env)

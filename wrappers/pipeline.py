@@ -9,7 +9,7 @@ online observations exactly, because both go through the same encoder call and t
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -26,28 +26,41 @@ from ._features import (
     resolve_layout,
     validate_options,
 )
+from ._kinds import FeatureKind, FeatureLayout
 
 ENCODE_BATCH = 64
 
 
-def check_options(encoder: Any, frame_stack: Any, fusion: Any, output: Any, owner: str) -> str:
+def check_options(
+    encoder: Any,
+    frame_stack: Any,
+    fusion: Any,
+    output: Any,
+    owner: str,
+    *,
+    features: Any = "cls",
+    camera_fusion: Any = "concat",
+) -> str:
     """Validate the pipeline options before anything is built (no env, no encoder); return the encoder's spec string.
 
     Raises:
         TypeError / ValueError naming the argument and the fix.
     """
     spec = encoder_spec_string(encoder, owner)
-    validate_options(frame_stack, fusion, output, owner)
+    validate_options(frame_stack, fusion, output, owner, camera_fusion)
+    FeatureKind.parse(features, owner)
     return spec
 
 
 class FeaturePipeline:
-    """Batched observations of ``num_envs`` envs -> policy inputs: float32 ``(B, frame_stack * D [+ P])`` for
-    ``output="flat"``, or ``{"features": (B, frame_stack * D), "proprio": (B, P)}`` for ``"dict"``.
+    """Batched observations of ``num_envs`` envs -> policy inputs: float32 ``(B, frame_stack * C * F [+ P])`` for
+    ``output="flat"``, or ``{"features": (B, frame_stack * C * F), "proprio": (B, P)}`` for ``"dict"``.
 
-    Features are the encoder's CLS token of each frame (one forward per call for all envs); the history holds the
-    last ``frame_stack`` of them per env, fused by ``concat`` or CortexBench's ``flare`` deltas; a reset fills it
-    with the first frame.
+    A frame's feature (width F) is the encoder's CLS token by default, or its pooled / patch-token grid
+    (``features``); every camera of every env goes through one forward per call. The C cameras' features are
+    concatenated (or averaged: ``camera_fusion="mean"``, then C = 1 in the widths); the history holds the last
+    ``frame_stack`` of those per env, fused by ``concat`` or CortexBench's ``flare`` deltas (element-wise, so per
+    camera); a reset fills it with the first frame. ``feature_layout`` says how the result is arranged.
 
     Args:
         observation_space: one env's observation space: an image Box (uint8 or float in [0, 1], (H, W, 3) or
@@ -55,13 +68,17 @@ class FeaturePipeline:
         encoder: a preset name, ``"hf:<id>"``, a saved encoder directory, or a loaded ``SparkEncoder`` (shared,
             never copied). Specs given as strings are loaded once per process and device.
         num_envs: the batch size of :meth:`reset` / :meth:`step`.
-        pixel_key: Dict key of the image; default ``pixels``/``image``/``rgb`` or the only image key.
+        pixel_key: Dict key of the image, or a list of keys for several cameras (fused in that order); default
+            ``pixels``/``image``/``rgb``, the only image key, or every ``pixels/<camera>`` key.
         proprio_key: Dict key of the proprioceptive vector; ``"auto"`` uses ``proprio`` when present, ``None`` none.
         frame_stack: frames whose features are fused (>= 1).
         fusion: ``"concat"`` or ``"flare"``.
         device: ``"cpu"``, ``"cuda"``, ...; ``None`` keeps a loaded encoder's device (else CPU).
         dtype: ``"float32"`` or ``"bfloat16"`` (autocast).
         output: ``"flat"`` or ``"dict"``.
+        features: ``"cls"`` (default), ``"mean"`` (patch tokens averaged), ``"cls+mean"`` or ``"tokens:KxK"`` (the
+            patch grid average-pooled to K x K, channels-first (D, K, K) per frame); see ``wrappers._kinds``.
+        camera_fusion: ``"concat"`` (default) or ``"mean"`` over the cameras.
         render_mode: the env's ``render_mode``; with ``allow_render``, an env that observes no image may give its
             frames from ``render()`` (then pass them as ``pixels=``).
         allow_render: see ``render_mode`` (single envs only: a vector env cannot render per step here).
@@ -82,18 +99,22 @@ class FeaturePipeline:
         encoder: str | os.PathLike[str] | Any,
         *,
         num_envs: int = 1,
-        pixel_key: str | None = None,
+        pixel_key: str | Sequence[str] | None = None,
         proprio_key: str | None = AUTO,
         frame_stack: int = 1,
         fusion: str = "concat",
         device: str | None = None,
         dtype: str = "float32",
         output: str = "flat",
+        features: str = "cls",
+        camera_fusion: str = "concat",
         render_mode: str | None = None,
         allow_render: bool = False,
         owner: str = "FeaturePipeline",
     ) -> None:
-        self.encoder_spec = check_options(encoder, frame_stack, fusion, output, owner)
+        self.encoder_spec = check_options(
+            encoder, frame_stack, fusion, output, owner, features=features, camera_fusion=camera_fusion
+        )
         self.layout: PixelLayout = resolve_layout(
             observation_space,
             render_mode=render_mode,
@@ -103,15 +124,26 @@ class FeaturePipeline:
             allow_render=allow_render,
         )
         self.frames = FrameEncoder(
-            encoder, device=device, dtype=dtype, channels_first=self.layout.channels_first, owner=owner
-        )
+            encoder, device=device, dtype=dtype, channels_first=self.layout.channels_first, owner=owner,
+            features=features,
+        )  # fmt: skip
         self.num_envs = int(num_envs)
         self.frame_stack = int(frame_stack)
         self.fusion = fusion
         self.output = output
-        self.features_dim = self.frame_stack * self.frames.embed_dim
-        self.history = FeatureHistory(self.num_envs, self.frame_stack, self.frames.embed_dim, fusion)
+        self.camera_fusion = camera_fusion
+        self.num_cameras = self.layout.num_cameras
+        fused_cameras = self.num_cameras if camera_fusion == "concat" else 1
+        # One step's width: every camera's F side by side, or one F for their mean.
+        self.step_dim = fused_cameras * self.frames.feature_dim
+        self.features_dim = self.frame_stack * self.step_dim
+        self.history = FeatureHistory(self.num_envs, self.frame_stack, self.step_dim, fusion)
         self.observation_space = feature_space(self.features_dim, self.layout, output)
+        proprio = self.layout.proprio_space
+        self.feature_layout = FeatureLayout(
+            self.frames.kind.spec, self.frames.embed_dim, self.frame_stack * fused_cameras,
+            0 if proprio is None else int(proprio.shape[0]),
+        )  # fmt: skip
 
     @classmethod
     def for_frames(cls, encoder: Any, image_size: int, proprio_dim: int = 0, **options: Any) -> FeaturePipeline:
@@ -135,24 +167,64 @@ class FeaturePipeline:
 
     def options(self) -> dict[str, Any]:
         """The settings as strings and numbers (what a wrapper records for ``env.spec``)."""
+        keys = self.layout.pixel_keys
         return {
             "encoder": self.encoder_spec,
-            "pixel_key": self.layout.pixel_key,
+            "pixel_key": list(keys) if len(keys) > 1 else self.layout.pixel_key,
             "proprio_key": self.layout.proprio_key,
             "frame_stack": self.frame_stack,
             "fusion": self.fusion,
             "device": self.frames.device,
             "dtype": self.frames.dtype_name,
             "output": self.output,
+            "features": self.frames.kind.spec,
+            "camera_fusion": self.camera_fusion,
         }
 
-    def encode(self, pixels: np.ndarray) -> np.ndarray:
-        """Frames of the env's layout (uint8 or [0, 1] float, (B, H, W, 3) or (B, 3, H, W)) -> float32 (B, D)."""
-        return self.frames(pixels)
+    def encode_cameras(self, views: np.ndarray | Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Each camera's frames (one array for one camera, else a list in ``pixel_keys`` order; uint8 or [0, 1]
+        float, (B, H, W, 3) or (B, 3, H, W)) -> one float32 (B, F) per camera, in one forward."""
+        views = [views] if isinstance(views, np.ndarray) else list(views)
+        if len(views) != self.num_cameras:
+            raise ValueError(
+                f"this pipeline encodes {self.num_cameras} camera(s) {list(self.layout.pixel_keys)}, got {len(views)} "
+                "frame arrays; pass one per camera, in that order"
+            )
+        return self.frames.encode_views(views)
 
-    def episode_features(self, frames: np.ndarray) -> np.ndarray:
-        """:meth:`encode` over a whole episode's frames in batches of ``ENCODE_BATCH``: float32 (T + 1, D)."""
-        parts = [self.encode(frames[start : start + ENCODE_BATCH]) for start in range(0, len(frames), ENCODE_BATCH)]
+    def fuse_cameras(self, features: Sequence[np.ndarray]) -> np.ndarray:
+        """One (B, F) array per camera (``encode_cameras``, or cached per camera) -> float32 (B, step_dim)."""
+        if len(features) != self.num_cameras:
+            raise ValueError(f"fuse_cameras takes {self.num_cameras} per-camera feature arrays, got {len(features)}")
+        if len(features) == 1:
+            return np.asarray(features[0], np.float32)
+        shapes = {np.shape(f) for f in features}
+        if len(shapes) > 1:
+            raise ValueError(
+                f"the cameras' features have unequal shapes {sorted(shapes)}; camera_fusion={self.camera_fusion!r} "
+                "needs one shape for all: encode every camera with this pipeline's encoder and feature kind"
+            )
+        if self.camera_fusion == "mean":
+            return np.mean(np.stack(features), axis=0, dtype=np.float32)
+        return np.concatenate(features, axis=1).astype(np.float32, copy=False)
+
+    def encode(self, pixels: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
+        """Frames of the env's layout -> float32 (B, step_dim): every camera encoded (one forward) and fused.
+
+        Args:
+            pixels: one camera's frames, uint8 or [0, 1] float, (B, H, W, 3) or (B, 3, H, W); for several cameras,
+                a list of such arrays in ``layout.pixel_keys`` order.
+        """
+        return self.fuse_cameras(self.encode_cameras(pixels))
+
+    def episode_features(self, frames: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
+        """:meth:`encode` over a whole episode's frames (a list per camera for several) in batches of
+        ``ENCODE_BATCH``: float32 (T + 1, step_dim)."""
+        views = [frames] if isinstance(frames, np.ndarray) else list(frames)
+        parts = [
+            self.encode([view[start : start + ENCODE_BATCH] for view in views])
+            for start in range(0, len(views[0]), ENCODE_BATCH)
+        ]
         return np.concatenate(parts).astype(np.float32)
 
     def reset(self, obs: Any, mask: np.ndarray | None = None, *, pixels: np.ndarray | None = None) -> Any:
@@ -163,11 +235,11 @@ class FeaturePipeline:
             mask: (num_envs,) bool, the envs that were reset (``None``: all); the others keep their histories.
             pixels: the frames, when the env gives them from ``render()`` rather than in ``obs``: (B, H, W, 3).
         """
-        frames = self.layout.pixels(obs) if pixels is None else pixels
+        views = self.layout.views(obs) if pixels is None else [pixels]
         if mask is None:
-            self.history.reset(self.encode(frames))
+            self.history.reset(self.encode(views))
         elif mask.any():
-            self.history.reset(self.encode(frames[mask]), mask)
+            self.history.reset(self.encode([view[mask] for view in views]), mask)
         return self._assemble(obs)
 
     def step(
@@ -189,7 +261,7 @@ class FeaturePipeline:
                 SB3's ``terminal_observation``).
             pixels: the frames, when they come from ``render()``.
         """
-        features = self.encode(self.layout.pixels(obs) if pixels is None else pixels)
+        features = self.encode(self.layout.views(obs) if pixels is None else [pixels])
         final = self._final_inputs(final_obs) if final_obs else {}
         if done is None or not done.any():
             self.history.push(features)
@@ -210,17 +282,22 @@ class FeaturePipeline:
         calls return online for these frames (the live histories are not touched).
 
         Args:
-            frames: the episode's T + 1 frames (the layout's pixels), or ``None`` with ``features``.
+            frames: the episode's T + 1 frames (the layout's pixels; a list per camera for several), or ``None`` with
+                ``features``.
             proprio: (T + 1, P) proprioception, required when the layout has a proprio key.
-            features: (T + 1, D) precomputed :meth:`encode` output of the frames (e.g. BC's feature cache).
+            features: (T + 1, step_dim) precomputed :meth:`encode` output of the frames (e.g. BC's feature cache,
+                fused with :meth:`fuse_cameras`).
         """
         if (frames is None) == (features is None):
             raise ValueError("episode_inputs takes frames or features (the encode() output), exactly one")
         if features is None:
             assert frames is not None
             features = self.episode_features(frames)
-        if features.ndim != 2 or features.shape[1] != self.frames.embed_dim:
-            raise ValueError(f"features must be (T + 1, {self.frames.embed_dim}), got {features.shape}")
+        if features.ndim != 2 or features.shape[1] != self.step_dim:
+            raise ValueError(
+                f"features must be (T + 1, {self.step_dim}) ({self.frames.kind.spec} x {self.num_cameras} camera(s), "
+                f"camera_fusion={self.camera_fusion!r}), got {features.shape}"
+            )
         if (proprio is None) != (self.layout.proprio_key is None):
             need = f"proprio ({self.layout.proprio_key!r})" if self.layout.proprio_key else "no proprio"
             raise ValueError(f"this pipeline takes {need}; pass proprio accordingly")
@@ -232,8 +309,9 @@ class FeaturePipeline:
     def _final_inputs(self, final_obs: Mapping[int, Any]) -> dict[int, Any]:
         """Encode final observations (one forward) onto a copy of their envs' histories."""
         index = sorted(final_obs)
-        features = self.encode(np.stack([self.layout.pixels(final_obs[i]) for i in index]))
-        scratch = FeatureHistory(len(index), self.frame_stack, self.frames.embed_dim, self.fusion)
+        per_env = [self.layout.views(final_obs[i]) for i in index]
+        features = self.encode([np.stack([views[c] for views in per_env]) for c in range(self.num_cameras)])
+        scratch = FeatureHistory(len(index), self.frame_stack, self.step_dim, self.fusion)
         scratch.buffer[:] = self.history.buffer[index]
         scratch.push(features)
         proprio = None

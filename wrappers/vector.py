@@ -47,6 +47,8 @@ class SparkVectorObservationWrapper(gym.vector.VectorWrapper, gym.utils.RecordCo
         device: str | None = None,
         dtype: str = "float32",
         output: str = "flat",
+        features: str = "cls",
+        camera_fusion: str = "concat",
     ) -> None:
         owner = type(self).__name__
         if not isinstance(envs, gym.vector.VectorEnv):
@@ -57,7 +59,7 @@ class SparkVectorObservationWrapper(gym.vector.VectorWrapper, gym.utils.RecordCo
         self.pipeline = FeaturePipeline(
             envs.single_observation_space, encoder, num_envs=envs.num_envs, pixel_key=pixel_key,
             proprio_key=proprio_key, frame_stack=frame_stack, fusion=fusion, device=device, dtype=dtype,
-            output=output, owner=owner,
+            output=output, features=features, camera_fusion=camera_fusion, owner=owner,
         )  # fmt: skip
         gym.utils.RecordConstructorArgs.__init__(self, **self.pipeline.options())
         gym.vector.VectorWrapper.__init__(self, envs)

@@ -30,9 +30,10 @@ class SparkVecEnvWrapper(VecEnvWrapper):
 
     Each ``step_wait`` encodes every sub-env's frame in one batched forward in the main process
     (``torch.inference_mode``; workers of a ``SubprocVecEnv`` only simulate and render, no model copy per
-    worker). Observations become float32 ``(num_envs, frame_stack * D [+ P])``: the CLS features of the
-    last ``frame_stack`` frames fused by ``concat`` or CortexBench's ``flare``, then the proprioceptive
-    vector, exactly as :class:`spark_gym.wrappers.SparkObservationWrapper` computes them for one env.
+    worker). Observations become float32 ``(num_envs, frame_stack * C * F [+ P])``: the features (the CLS
+    token by default, see ``features``) of the last ``frame_stack`` frames of each of the C cameras, fused by
+    ``concat`` or CortexBench's ``flare``, then the proprioceptive vector, exactly as
+    :class:`spark_gym.wrappers.SparkObservationWrapper` computes them for one env.
 
     SB3 resets a finished sub-env inside ``step_wait``: the returned observation is then the first of the
     new episode (its history restarts), and ``infos[i]["terminal_observation"]`` is replaced by the
@@ -45,16 +46,21 @@ class SparkVecEnvWrapper(VecEnvWrapper):
         encoder: a preset name (``spark_gym.encoders.list_encoders()``), ``"hf:<id>"``, a saved encoder
             directory, or a loaded ``SparkEncoder`` (shared, never copied). Specs given as strings are
             loaded once per process and device and shared by every wrapper.
-        pixel_key: Dict key of the image; default ``pixels``/``image``/``rgb`` or the only image key.
+        pixel_key: Dict key of the image or a list of keys (cameras); default ``pixels``/``image``/``rgb``, the
+            only image key, or every ``pixels/<camera>`` key.
         proprio_key: Dict key of the proprioceptive vector, appended after the features; ``"auto"`` uses
             ``proprio`` when present, ``None`` none.
         frame_stack: number of frames whose features are fused (>= 1).
         fusion: ``"concat"`` or ``"flare"``.
         device: ``"cpu"``, ``"cuda"``, ...; ``None`` keeps a loaded encoder's device (else CPU).
         dtype: ``"float32"`` or ``"bfloat16"`` (autocast).
+        features: ``"cls"``, ``"mean"``, ``"cls+mean"`` or ``"tokens:KxK"``; read token features with
+            ``policy_kwargs=dict(features_extractor_class=TokenNeckExtractor)``.
+        camera_fusion: ``"concat"`` or ``"mean"`` over the cameras.
 
     Attributes:
-        features_dim: ``frame_stack * D``, the width of the encoder part of an observation.
+        features_dim: ``frame_stack * C * F``, the width of the encoder part of an observation.
+        feature_layout: how an observation is arranged (:class:`spark_gym.wrappers.FeatureLayout`).
         layout: where the pixels and proprioception sit (:class:`spark_gym.wrappers.PixelLayout`).
 
     Example:
@@ -72,12 +78,14 @@ class SparkVecEnvWrapper(VecEnvWrapper):
         venv: VecEnv,
         encoder: str | os.PathLike[str] | Any,
         *,
-        pixel_key: str | None = None,
+        pixel_key: str | list[str] | None = None,
         proprio_key: str | None = AUTO,
         frame_stack: int = 1,
         fusion: str = "concat",
         device: str | None = None,
         dtype: str = "float32",
+        features: str = "cls",
+        camera_fusion: str = "concat",
     ) -> None:
         owner = type(self).__name__
         if not isinstance(venv, VecEnv):
@@ -87,18 +95,20 @@ class SparkVecEnvWrapper(VecEnvWrapper):
             else:
                 fix = "wrap a single env as DummyVecEnv([lambda: env]) or build envs with make_sb3_env"
             raise TypeError(f"{owner} wraps a stable_baselines3 VecEnv, got {kind}; {fix}")
-        check_options(encoder, frame_stack, fusion, "flat", owner)
+        check_options(encoder, frame_stack, fusion, "flat", owner, features=features, camera_fusion=camera_fusion)
         require_image_space(venv.observation_space, owner)
         # Attributes are assigned (never read) before VecEnvWrapper.__init__: reads go through its __getattr__.
         self.pipeline = FeaturePipeline(
             venv.observation_space, encoder, num_envs=venv.num_envs, pixel_key=pixel_key, proprio_key=proprio_key,
-            frame_stack=frame_stack, fusion=fusion, device=device, dtype=dtype, owner=owner,
+            frame_stack=frame_stack, fusion=fusion, device=device, dtype=dtype, features=features,
+            camera_fusion=camera_fusion, owner=owner,
         )  # fmt: skip
         self.encoder_spec = self.pipeline.encoder_spec
         self.layout = self.pipeline.layout
         self.frame_stack = self.pipeline.frame_stack
         self.fusion = fusion
         self.features_dim = self.pipeline.features_dim
+        self.feature_layout = self.pipeline.feature_layout
         super().__init__(venv, observation_space=self.pipeline.observation_space)
 
     @property

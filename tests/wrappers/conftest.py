@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from collections.abc import Iterator
 
 import gymnasium as gym
@@ -32,6 +33,12 @@ class CurrentGLContext(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self.env.render_mode == "rgb_array":
             self.env.unwrapped.mujoco_renderer._get_viewer(render_mode="rgb_array").make_context_current()
         return self.env.render()
+
+
+def collect_freed_renderers() -> None:
+    """Collect earlier tests' unreachable gymnasium renderers now: one freed by the collector in the middle of
+    ``check_env``'s twin episodes made their frames differ (seen only after other tests in the same process)."""
+    gc.collect()
 
 
 def pendulum(render: str | None = "rgb_array") -> gym.Env:

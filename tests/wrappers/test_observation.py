@@ -14,7 +14,7 @@ from gymnasium.utils.env_checker import check_env
 from spark_gym.encoders import load_encoder
 from spark_gym.wrappers import SparkObservationWrapper
 
-from .conftest import ENCODER, Tap, pendulum, pendulum_dict, pendulum_image
+from .conftest import ENCODER, Tap, collect_freed_renderers, pendulum, pendulum_dict, pendulum_image
 
 pytestmark = pytest.mark.sim
 
@@ -91,6 +91,7 @@ def test_observation_space_holds_every_observation(closing):
 
 @pytest.mark.parametrize("kwargs", [{}, {"frame_stack": 3, "fusion": "flare", "output": "dict"}])
 def test_check_env_passes(kwargs):
+    collect_freed_renderers()
     env = SparkObservationWrapper(pendulum_dict(), encoder=ENCODER, proprio_key="state", **kwargs)
     try:
         check_env(env, skip_render_check=True)
@@ -171,6 +172,8 @@ def test_spec_round_trip_shares_the_encoder(closing):
         "device": "cpu",
         "dtype": "float32",
         "output": "flat",
+        "features": "cls",
+        "camera_fusion": "concat",
     }
     remade = gym.make(gym.envs.registration.EnvSpec.from_json(text))
     closing.append(remade)
