@@ -31,10 +31,22 @@ R3M's evaluation protocol (robohive ``v0.0.5``, the release R3M's evaluation pin
   float32, read noise-free from the simulator. ``info["state"]`` holds the full simulator state, float64 (59,):
   ``qpos`` (30: robot 0-8, knobs and burners 9-16, light 17-18, slide door 19, hinge doors 20-21, microwave 22,
   kettle free joint 23-29) then ``qvel`` (29). ``info["goal_distance"]`` is ``|qpos[joint] - target|``.
-- Actions: float32 (9,) in [-1, 1], gymnasium-robotics' normalised joint velocities (it doubles them: 1 means
-  2 rad/s for an arm joint, 2 m/s for a finger, integrated into position targets); one control step = 40
-  physics steps of 2 ms = 0.08 s, as in robohive (frame skip 40, MuJoCo's default 2 ms step). robohive's
-  velocity range is +-2 pi rad/s, so its arm moves up to 3.1x faster per step.
+- Actions: float32 (9,) in [-1, 1], normalised joint velocity commands: gymnasium-robotics' ``FrankaRobot.step``
+  clips them, scales them by ``act_rng`` (``velocity_range``: 1 commands 2 rad/s of an arm joint, 2 m/s of a
+  finger) and sends the position servos the target ``observed qpos + act_rng x action x dt`` (the observation
+  carries +-0.001 rad of noise), clipped to its config's position bounds; one control step = 40 physics steps of
+  2 ms = 0.08 s, as in robohive (frame skip 40, MuJoCo's default 2 ms step). R3M's range (robohive v0.0.5
+  ``franka_kitchen.config``, ``vel_range``, the same for all 9 actuators; robohive's ``process_actuator`` adds it,
+  times dt, to the simulator's joint position) is ``R3M_VELOCITY_RANGE`` = 2 pi, an option here
+  (``velocity_range=R3M_VELOCITY_RANGE``), not the default. What a joint does is the servo's, and the servos are
+  robohive's franka_sim ones in both (kp 870, force 87 N m, damping 100 on joints 1-4; kp 120, 12 N m, damping
+  10 on 5-7): below the force limit a joint commanded at v moves at about 0.52 v (joints 1-4; the servo lags a
+  target re-aimed from the joint each step), so 2 pi moves it pi times as far per step for the same action
+  (tested), but a full action is capped by force / damping at 0.87 rad/s (1.2 on joints 5-7) under either range:
+  no joint reaches 2 rad/s, let alone 2 pi. Under 2 pi, the scripted experts (which read ``act_rng``) need the
+  same steps without noise (about light 44, sdoor 68, knob1 67, micro 107, ldoor 155: they are not at the force limit),
+  but demo noise 0.1 becomes 3.1x more motion (hand jitter 1.3 cm rms per axis against 0.45) and their success
+  inside the horizons falls (seeds 0-9: light 4/10, knob1 7/10, micro 0/10, ldoor 6/10; sdoor 10/10).
 - Cameras (``CAMERAS``): ``left_cap2`` (default) and ``right_cap2``, R3M's two views (``PROTOCOL_CAMERAS``),
   added to the model as robohive v0.0.5 defines them (``franka_kitchen.xml``, lines 57-58: tracking cameras aimed
   at the body ``knob 1`` from (-1.4, -1.0, 1.8) and at the ``microwave`` from (1.3, -0.7, 3.4)); they follow the
@@ -42,10 +54,11 @@ R3M's evaluation protocol (robohive ``v0.0.5``, the release R3M's evaluation pin
   orientation unchanged) to robohive HEAD's ``left_cam`` pose (gymnasium-robotics places them 0.2 m above the
   left counter, where the arm is out of view); not R3M's views. ``default``: MuJoCo's free camera placed like
   gymnasium-robotics' default Kitchen view (distance 2.2, azimuth 70, elevation -35). Cameras change no dynamics.
-- Episodes (``HORIZONS``, applied by registration's TimeLimit): R3M's ids run 50 steps (4 s). With this env's
-  2 rad/s velocity range the scripted expert (``KitchenExpert``, demo noise 0.1, R3M's rule) needs on average light
-  44, sdoor 68, knob1 86, micro 146 (at most 181) and ldoor 146 steps to success; the horizons (100, 150, 200, 250,
-  400) leave a policy slower than the script, or starting from a perturbed arm, room to succeed.
+- Episodes (``HORIZONS``, applied by registration's TimeLimit): R3M's ids run 50 steps (4 s). The scripted expert
+  (``KitchenExpert``, demo noise 0.1, R3M's rule) needs on average light 44, sdoor 68, knob1 86, micro 146 (at
+  most 181) and ldoor 146 steps to success, and without noise about as many under R3M's 2 pi range (above): the
+  arm's servos, not the velocity range, bound its speed, so 50 steps fit light-on only. The horizons (100, 150,
+  200, 250, 400) leave a policy slower than the script, or starting from a perturbed arm, room to succeed.
 """
 
 from __future__ import annotations
@@ -109,6 +122,11 @@ CAP2_CAMERAS: dict[str, tuple[str, tuple[float, float, float]]] = {
 CAP_CAMERA_POSITIONS = {"left_cap": (-1.4, -0.75, 3.0), "right_cap": (1.4, -0.75, 3.0)}
 PROPRIO_DIM = 9
 ARM_DOF = 7
+# rad/s (m/s for a finger) that an action of 1 commands: R3M's is robohive v0.0.5's franka_kitchen.config vel_range
+# (4 pi / 2, all 9 actuators). Not the default: at demo noise 0.1 it jitters the hand 3x more and the door experts
+# fail (see the module notes). The default is FrankaKitchen-v1's own 2.
+R3M_VELOCITY_RANGE = 2 * math.pi
+VELOCITY_RANGE = 2.0
 
 # gymnasium-robotics' FrankaKitchen subtask names, which people pass by habit, and what they mean here.
 GYMNASIUM_ROBOTICS_SUBTASKS = {
@@ -178,6 +196,8 @@ class KitchenPixelEnv(PixelTaskEnv):
             starts ``joint_noise x (U - 0.5) x range`` from FrankaKitchen-v1's start (>= 0; default 0.05).
         desk_noise: half-width, m, of the uniform offset of the whole kitchen at reset (>= 0; R3M's is
             ``R3M_DESK_NOISE`` = 0.1; default 0, see the module notes). Both 0 give FrankaKitchen-v1's fixed start.
+        velocity_range: rad/s (m/s for a finger) that an action of 1 commands (> 0; default 2, FrankaKitchen-v1's;
+            R3M's is ``R3M_VELOCITY_RANGE`` = 2 pi, see the module notes).
 
     Attributes:
         joint_name: the model joint the task scores, e.g. ``"microwave"``.
@@ -203,6 +223,7 @@ class KitchenPixelEnv(PixelTaskEnv):
         render_mode: str | None = "rgb_array",
         joint_noise: float = JOINT_NOISE,
         desk_noise: float = DESK_NOISE,
+        velocity_range: float = VELOCITY_RANGE,
     ) -> None:
         super().__init__(image_size=image_size, camera=camera, render_quality=render_quality, render_mode=render_mode)
         self.task = _check_task(task)
@@ -214,6 +235,13 @@ class KitchenPixelEnv(PixelTaskEnv):
         self.desk_noise = _check_fraction(
             "desk_noise", desk_noise, R3M_DESK_NOISE, "m of uniform offset of the kitchen"
         )
+        bad = isinstance(velocity_range, bool) or not isinstance(velocity_range, (int, float, np.integer, np.floating))
+        if bad or not math.isfinite(velocity_range) or velocity_range <= 0:
+            raise ValueError(
+                f"KitchenPixelEnv: velocity_range={velocity_range!r} must be a finite number > 0 (rad/s that an "
+                f"action of 1 commands, e.g. {VELOCITY_RANGE}, FrankaKitchen-v1's, or R3M_VELOCITY_RANGE = 2 pi, R3M's)"
+            )
+        self.velocity_range = float(velocity_range)
         require("gymnasium_robotics", "kitchen")
         import mujoco
         from gymnasium_robotics.envs.franka_kitchen.franka_env import DEFAULT_CAMERA_CONFIG
@@ -232,6 +260,8 @@ class KitchenPixelEnv(PixelTaskEnv):
         robot.mujoco_renderer.model, robot.mujoco_renderer.data = model, data
         robot.model_names = MujocoModelNames(model)
         robot.init_qvel = np.zeros(model.nv)
+        # FrankaRobot.step sends the servos the position target observed_qpos + act_rng * action * dt.
+        robot.act_rng = np.full(PROPRIO_DIM, self.velocity_range)
         self.joint_name, self.target = TASK_SPECS[self.task]
         joint_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, self.joint_name)
         if joint_id < 0:

@@ -72,6 +72,21 @@ def test_task_solves(make, task):
     check_solves(make(task), task, seeds=(0, 1, 2))
 
 
+def test_tracks_r3m_velocity_range():
+    # The tracker reads the env's action scale: noiseless, light-on succeeds under R3M's 2 pi rad/s range in the
+    # steps it needs under the default 2 rad/s (measured: 42-46 of 10 seeds either way).
+    from spark_gym.envs.kitchen import R3M_VELOCITY_RANGE
+
+    env = gym.make("SparkGym/Kitchen-light-on-v0", image_size=SIZE, velocity_range=R3M_VELOCITY_RANGE)
+    try:
+        env.unwrapped.render_pixels = False
+        assert env.unwrapped.kitchen.robot_env.act_rng[0] == pytest.approx(2 * np.pi)
+        successes, actions = rollout(env, KitchenExpert(env.unwrapped), seed=0, steps=60)
+        assert successes.index(True) < 55 and np.abs(actions[:, :7]).max() < 1  # not saturated at 2 pi
+    finally:
+        env.close()
+
+
 def test_make_expert_picks_kitchen(make):
     env = make("sdoor-open")
     expert = make_expert(env.unwrapped, noise=0.05, seed=3)

@@ -265,6 +265,58 @@ def test_r3m_cameras_in_the_compiled_model(make):
     assert np.any(env.desk_offset != 0)
 
 
+# -- action scale ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("velocity_range", [kitchen.VELOCITY_RANGE, kitchen.R3M_VELOCITY_RANGE])
+def test_action_commands_the_velocity_range(make, velocity_range):
+    # FrankaRobot.step: the servos' position targets are the observed joints + velocity_range x action x dt.
+    env = make("light-on", joint_noise=0, velocity_range=velocity_range)
+    env.render_pixels = False
+    robot = env.kitchen.robot_env
+    env.reset(seed=0)
+    action = np.array([1.0, 0.3, -0.5, 0.2, -1.0, 0.4, 0.6, -0.02, 0.02], np.float32)
+    observed = robot._last_robot_qpos[:9].copy()
+    env.step(action)
+    bounds = robot.robot_pos_bound[:9]
+    expected = np.clip(observed + velocity_range * action.astype(np.float64) * 0.08, bounds[:, 0], bounds[:, 1])
+    assert robot.dt == pytest.approx(0.08)
+    np.testing.assert_allclose(robot.data.ctrl[:9], expected, rtol=0, atol=1e-12)
+    assert np.all((expected[:7] > bounds[:7, 0]) & (expected[:7] < bounds[:7, 1]))  # no arm target was clipped
+
+
+def _joint1_speed(env: KitchenPixelEnv, action: float) -> float:
+    """Joint 1's speed, rad/s, measured from qpos over control steps 3-8 of a constant action on it alone."""
+    data = env.kitchen.robot_env.data
+    env.reset(seed=0)
+    command = np.zeros(9, np.float32)
+    command[0] = action
+    speeds = []
+    for _ in range(8):
+        before = float(data.qpos[0])
+        env.step(command)
+        speeds.append((float(data.qpos[0]) - before) / 0.08)
+    return float(np.mean(speeds[2:]))
+
+
+def test_arm_speed_under_r3m_velocity_range(make):
+    # Joint 1 turns about the vertical: no gravity load. Its servo (kp 870, forcerange 87 N m) and joint damping
+    # (100 N m s/rad) are robohive's franka_sim values too. Below the force limit a joint commanded at v moves at
+    # v dt / (dt/2 + damping/kp) (the target is re-aimed from the joint each step, and the servo lags it), so
+    # R3M's 2 pi range moves it pi times as fast as FrankaKitchen-v1's 2 for the same action (measured: 3.14).
+    # At full action both are capped by the force limit at 87 / 100 = 0.87 rad/s, far from 2 pi rad/s: no
+    # servo of this model follows 2 pi rad/s. Tolerances: the +-0.001 rad observation noise the controller aims
+    # from is +-0.0125 rad/s per step, under 1% of these speeds averaged over 6 steps; 3% leaves the rest.
+    envs = [
+        make("light-on", joint_noise=0, velocity_range=r) for r in (kitchen.VELOCITY_RANGE, kitchen.R3M_VELOCITY_RANGE)
+    ]
+    for env in envs:
+        env.render_pixels = False
+    slow, fast = (_joint1_speed(env, 0.2) for env in envs)
+    assert fast / slow == pytest.approx(np.pi, rel=0.03)
+    assert fast == pytest.approx(0.2 * kitchen.R3M_VELOCITY_RANGE * 0.08 / (0.04 + 100 / 870), rel=0.03)
+    for env in envs:
+        assert _joint1_speed(env, 1.0) == pytest.approx(87 / 100, rel=0.03)
+
+
 def test_recompiled_model_keeps_the_dynamics(make):
     # Adding cameras must not change physics: our env without reset noise against FrankaKitchen-v1 itself.
     from gymnasium.utils import seeding
@@ -417,6 +469,12 @@ def test_unknown_camera():
 def test_bad_reset_noise(argument, noise):
     with pytest.raises(ValueError, match=re.escape(f"{argument}={noise!r} must be a finite number >= 0")):
         KitchenPixelEnv("light-on", **{argument: noise})
+
+
+@pytest.mark.parametrize("velocity_range", [0, -2.0, float("nan"), float("inf"), True, "2"])
+def test_bad_velocity_range(velocity_range):
+    with pytest.raises(ValueError, match=re.escape(f"velocity_range={velocity_range!r} must be a finite number > 0")):
+        KitchenPixelEnv("light-on", velocity_range=velocity_range)
 
 
 def test_bad_base_arguments():

@@ -1,14 +1,15 @@
 """Task-space tracking for the Franka Kitchen arm: an end-effector pose target -> the env's 9-D action.
 
 ``FrankaKitchen-v1`` (gymnasium-robotics 1.4.2) turns an action ``a`` in [-1, 1] into the position target
-``observed_qpos + 2 * a * dt`` (``dt`` = 0.08 s, 40 physics steps; the observation carries +-0.001 rad of noise),
+``observed_qpos + r * a * dt`` (``r`` = its ``act_rng``: 2, or R3M's 2 pi with ``velocity_range``; ``dt`` = 0.08 s,
+40 physics steps; the observation carries +-0.001 rad of noise),
 clipped to its config's position bounds, for MuJoCo position servos (arm joints 1-4: kp 870, damping 100; 5-7:
 kp 120, damping 10; fingers kp 500). Measured here, a naive "action = joint velocity" controller falls short:
 
 - Servo lag and gravity. At zero action the hand sags 6.6 cm in 10 steps, and a raw action of 0.5 (nominally
   1 rad/s) moves joint 1 at 0.5 rad/s. Over one control step a servo moving at a steady ``qd`` lags its target
   by ``qd * (dt/2 + damping/kp)`` and needs ``qfrc_bias / kp`` more to carry gravity, so a joint velocity ``qd``
-  is sent as ``u = qd * (dt/2 + damping/kp) + qfrc_bias/kp`` and ``a = u / (2 dt)``, aimed from the true joint
+  is sent as ``u = qd * (dt/2 + damping/kp) + qfrc_bias/kp`` and ``a = u / (r dt)``, aimed from the true joint
   positions rather than the noisy reading the controller adds ``a`` to. The hand then holds still to 1 mm and a
   commanded 0.5 rad/s comes out at 0.49. The gains are read from the model, not hard-coded.
 - Joint limits. The pose error becomes joint velocities by 6-D damped least squares (lambda 0.05) on the
@@ -35,7 +36,7 @@ MAX_LINEAR = 0.5  # m/s
 MAX_ANGULAR = 1.5  # rad/s
 POSTURE_GAIN = 1.0  # 1/s: pull towards the rest posture in the Jacobian's null space
 LIMIT_MARGIN = 0.02  # rad: a joint this close to a limit, moving towards it, is dropped from the solve
-FINGER_GAIN = 10.0  # finger position error -> action: saturates beyond 1.6 mm
+FINGER_GAIN = 10.0  # m of position-target offset per m of finger error (the controller clips it to the range)
 SITE = "end_effector"
 
 
@@ -101,6 +102,9 @@ class ArmTracker:
         self.low = np.maximum(joint_range[:, 0], bound[:, 0])
         self.high = np.minimum(joint_range[:, 1], bound[:, 1])
         self.rest = np.clip(np.asarray(rest, dtype=np.float64)[:ARM_DOF], self.low + 0.1, self.high - 0.1)
+        # The env's action scale, rad/s (m/s for a finger) per unit action: FrankaRobot.act_rng, which
+        # KitchenPixelEnv sets from its velocity_range (2, FrankaKitchen-v1's, or R3M's 2 pi).
+        self._scale = np.asarray(robot_env.act_rng, dtype=np.float64)[:9].copy()
         self._jacp = np.zeros((3, self.model.nv))
         self._jacr = np.zeros((3, self.model.nv))
 
@@ -161,7 +165,7 @@ class ArmTracker:
         u = np.empty(9)
         u[:ARM_DOF] = qd * self._lag + self.data.qfrc_bias[dofs] / self._kp + (true_q[:ARM_DOF] - observed[:ARM_DOF])
         u[ARM_DOF:] = FINGER_GAIN * (float(np.clip(finger, 0.0, FINGER_OPEN)) - observed[ARM_DOF:])
-        return np.clip(u / (2.0 * self.dt), -1.0, 1.0).astype(np.float32)
+        return np.clip(u / (self._scale * self.dt), -1.0, 1.0).astype(np.float32)
 
     def action(
         self, position: np.ndarray, rotation: np.ndarray | None, finger: float, max_linear: float = MAX_LINEAR
