@@ -1,4 +1,4 @@
-"""Representation probe: how linearly the true low-dimensional state can be read from an encoder's CLS features.
+"""Representation probe: how linearly the true low-dimensional state can be read from encoder features (CLS default).
 
 A ridge regression from features (N, D) to the env's ``info["state"]`` (N, S: robot and object positions,
 velocities) is fitted on the frames of some demo episodes and scored by R^2 on the frames of held-out episodes.
@@ -162,6 +162,7 @@ def probe_demos(
     device: str = "cpu",
     cache_dir: str | os.PathLike | None = None,
     state_dims: int | None = None,
+    features: str = "cls",
 ) -> list[ProbeResult]:
     """Probe each encoder on the frames of a demo file (features cached as for behaviour cloning).
 
@@ -175,6 +176,7 @@ def probe_demos(
         state_dims: probe only the first n state dimensions (Meta-World's 7: hand xyz, gripper, object xyz; its
             later dims hold object quaternions, the previous step and the goal, which barely vary within the few
             held-out episodes and so make the per-dimension R^2 mean noisy); ``None``: all of them.
+        features: the feature kind probed (``cls``, ``mean``, ``cls+mean``, ``tokens:KxK``: every value of it).
     """
     from spark_gym.bc.dataset import cached_features
     from spark_gym.demos.storage import DemoFile
@@ -184,7 +186,7 @@ def probe_demos(
         raise ValueError("encoders is empty; name at least one encoder to probe")
     with DemoFile(demos) as demo_file:
         meta = demo_file.meta
-        camera = camera or meta.env_kwargs.get("camera")
+        camera = camera or meta.camera
         image_size = image_size or meta.env_kwargs.get("image_size", 224)
         if camera is None:
             raise ValueError(f"{str(demos)!r} records no camera for {meta.env_id!r}; pass camera=")
@@ -199,7 +201,8 @@ def probe_demos(
     for spec in encoders:
         encoder = spec if isinstance(spec, SparkEncoder) else load_encoder(spec, device=device)
         cached = cached_features(demos, episodes, encoder, env_id=meta.env_id, env_kwargs=meta.env_kwargs,
-                                 camera=camera, image_size=image_size, cache_dir=cache_dir)  # fmt: skip
+                                 camera=camera, image_size=image_size, cache_dir=cache_dir,
+                                 features=features)  # fmt: skip
         feats = cached.features
         result = probe_features(
             np.concatenate([feats[i] for i in fit]),
@@ -212,6 +215,7 @@ def probe_demos(
         result.extra = {
             "camera": camera,
             "image_size": image_size,
+            "features": features,
             "fit_episodes": len(fit),
             "held_episodes": len(held),
         }

@@ -31,6 +31,15 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 
 @pytest.fixture
+def opened():
+    """A list to append envs to; each is closed when the test ends (pass or fail)."""
+    envs: list = []
+    yield envs
+    for env in envs:
+        env.close()
+
+
+@pytest.fixture
 def run_docstring_example():
     """Run the docstring example of ``module.name`` as a doctest (ELLIPSIS, NORMALIZE_WHITESPACE) and fail with its
     report. Globals: the module's, plus gym, np, torch, load_encoder, SparkLossConfig, SSLConfig and two frame

@@ -46,6 +46,8 @@ CHECKS: list[tuple[str, Run | Elsewhere]] = [
     ("run_study(StudyConfig(", Elsewhere("tests/study/test_study.py (a tiny study) and make quickstart (at size)")),
     ("SparkVectorObservationWrapper(envs", Run()),
     ("FeaturePipeline(env.observation_space", Run()),
+    ('features="tokens:4x4", frame_stack=3)', Run()),
+    ("# R3M's views", Run()),
     (
         "build_corpus(CorpusConfig(",
         Run(

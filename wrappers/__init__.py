@@ -12,7 +12,7 @@ loads gymnasium and numpy only; torch and the encoder load when a pipeline is bu
 
 from __future__ import annotations
 
-from ._features import AUTO, PixelLayout, resolve_layout
+from ._features import AUTO, CAMERA_PREFIX, PixelLayout, resolve_layout
 from ._kinds import FeatureKind, FeatureLayout
 from .observation import SparkObservationWrapper
 from .pipeline import FeaturePipeline, check_options
@@ -20,6 +20,7 @@ from .vector import SparkVectorObservationWrapper
 
 __all__ = [
     "AUTO",
+    "CAMERA_PREFIX",
     "FeatureKind",
     "FeatureLayout",
     "FeaturePipeline",

@@ -18,6 +18,7 @@ from gymnasium import spaces
 from ._encoding import FrameEncoder
 from ._features import (
     AUTO,
+    CAMERA_PREFIX,
     FeatureHistory,
     PixelLayout,
     assemble,
@@ -146,19 +147,35 @@ class FeaturePipeline:
         )  # fmt: skip
 
     @classmethod
-    def for_frames(cls, encoder: Any, image_size: int, proprio_dim: int = 0, **options: Any) -> FeaturePipeline:
-        """The pipeline of a registered ``SparkGym/*`` env's observations (uint8 ``pixels`` (S, S, 3), then float32
-        ``proprio`` (P,) when ``proprio_dim`` > 0), for offline use on recorded frames.
+    def for_frames(
+        cls,
+        encoder: Any,
+        image_size: int,
+        proprio_dim: int = 0,
+        *,
+        cameras: Sequence[str] | None = None,
+        **options: Any,
+    ) -> FeaturePipeline:
+        """The pipeline of a registered ``SparkGym/*`` env's observations (uint8 ``pixels`` (S, S, 3), or one
+        ``pixels/<camera>`` per camera, then float32 ``proprio`` (P,) when ``proprio_dim`` > 0), for offline use on
+        recorded frames.
 
         Args:
-            encoder, **options: as the constructor (``proprio_key``, ``frame_stack``, ``fusion``, ``dtype``, ...).
+            encoder, **options: as the constructor (``proprio_key``, ``frame_stack``, ``fusion``, ``features``, ...).
             image_size: S.
             proprio_dim: P (0: the env has none).
+            cameras: the env's ``cameras`` when it observes several, in its order (the live env's observation Dict
+                keeps that order, and ``layout.pixel_keys`` follows it).
         """
-        parts: dict[str, spaces.Space] = {"pixels": spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)}
+        image = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        if cameras is not None and len(cameras) > 1:
+            parts: dict[str, spaces.Space] = {f"{CAMERA_PREFIX}{camera}": image for camera in cameras}
+        else:
+            parts = {"pixels": image}
         if proprio_dim > 0:
             parts["proprio"] = spaces.Box(-np.inf, np.inf, (proprio_dim,), np.float32)
-        return cls(spaces.Dict(parts), encoder, pixel_key="pixels", **options)
+        # In the cameras' order, as the env's own observation space keeps them.
+        return cls(spaces.Dict(parts, sort_keys=False), encoder, **options)
 
     @property
     def encoder(self) -> Any:

@@ -2,9 +2,11 @@
 and proprio, from the same :class:`~spark_gym.wrappers.FeaturePipeline` the online wrappers run) and the action
 targets.
 
-The cache holds one float32 (T+1, D) array of CLS features per episode, keyed by a hash of everything that decides
-them: the encoder's weights and preprocessing, the demo file, the camera, the image size and the compute dtype. A
-second run with the same key reads the cache and runs no encoder forward.
+The cache holds one (T+1, F) array of per-frame features per episode and camera (F: the feature kind's width, D for
+CLS), keyed by a hash of everything that decides them: the encoder's weights and preprocessing, the demo file, the
+camera, the image size, the compute dtype, the feature kind and the storage dtype (float32, or float16 to halve
+token features' size). A second run with the same key reads the cache and runs no encoder forward; several cameras
+fused into one policy read one entry per camera.
 """
 
 from __future__ import annotations
@@ -42,8 +44,18 @@ def file_fingerprint(path: str | os.PathLike) -> str:
     return digest.hexdigest()
 
 
-def cache_key(encoder_hash: str, demos_hash: str, camera: str, image_size: int, dtype: str) -> str:
-    record = {"encoder": encoder_hash, "demos": demos_hash, "camera": camera, "size": image_size, "dtype": dtype}
+CACHE_STORAGE = ("float32", "float16")
+
+
+def cache_key(encoder_hash: str, demos_hash: str, camera: str, image_size: int, dtype: str, features: str = "cls",
+              storage: str = "float32") -> str:  # fmt: skip
+    record: dict[str, Any] = {"encoder": encoder_hash, "demos": demos_hash, "camera": camera, "size": image_size,
+                              "dtype": dtype}  # fmt: skip
+    # CLS features in float32 keep the keys they had before feature kinds existed: their caches stay valid.
+    if features != "cls":
+        record["features"] = features
+    if storage != "float32":
+        record["storage"] = storage
     return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:32]
 
 
@@ -52,16 +64,18 @@ class CachedFeatures:
     """Per-episode features and where they came from.
 
     Attributes:
-        features: one float32 (T_i + 1, D) array per episode, frame t of episode i.
+        features: one float32 (T_i + 1, F) array per episode, frame t of episode i.
         path: the cache file.
         from_cache: whether they were read rather than computed.
         frames_encoded: encoder forwards' frame count in this call (0 when read from the cache).
+        size_bytes: the cache file's size.
     """
 
     features: list[np.ndarray]
     path: Path
     from_cache: bool
     frames_encoded: int
+    size_bytes: int = 0
 
 
 def episode_frames(demo_path: str | os.PathLike, episodes: Sequence[Any], env_id: str, env_kwargs: dict,
@@ -96,9 +110,12 @@ def cached_features(
     image_size: int,
     dtype: str = "float32",
     cache_dir: str | os.PathLike | None = None,
+    features: str = "cls",
+    storage: str = "float32",
 ) -> CachedFeatures:
-    """The CLS features of every frame of ``episodes`` (read from the demo file at ``demo_path``), from the cache
-    or computed once with the frozen ``encoder`` and written there atomically.
+    """The features (``features``: CLS by default) of every frame of ``episodes`` (read from the demo file at
+    ``demo_path``) from one camera, from the cache or computed once with the frozen ``encoder`` and written there
+    atomically.
 
     Args:
         demo_path: the demo file (its bytes are part of the cache key).
@@ -108,34 +125,46 @@ def cached_features(
         camera, image_size: the view.
         dtype: ``"float32"`` or ``"bfloat16"`` encoder compute.
         cache_dir: cache folder (default ``$SPARK_GYM_CACHE/features`` or ``~/.cache/spark-gym/features``).
+        features: the feature kind (``"cls"``, ``"mean"``, ``"cls+mean"``, ``"tokens:KxK"``).
+        storage: ``"float32"`` or ``"float16"`` on disk (half the size; read back as float32, rounded to float16).
     """
-    from spark_gym.wrappers import FeaturePipeline
+    from spark_gym.wrappers import FeatureKind, FeaturePipeline
 
+    if storage not in CACHE_STORAGE:
+        raise ValueError(f"storage={storage!r} is unknown; use 'float32' or 'float16' (half the size on disk)")
+    kind = FeatureKind.parse(features, "spark_gym.bc")
     folder = Path(cache_dir) if cache_dir is not None else DEFAULT_CACHE
     # The episode count is part of the key: runs that use the first n episodes of one file get their own entry.
     demos_key = f"{file_fingerprint(demo_path)}/{len(episodes)}"
-    key = cache_key(encoder_fingerprint(encoder), demos_key, camera, image_size, dtype)
+    key = cache_key(encoder_fingerprint(encoder), demos_key, camera, image_size, dtype, kind.spec, storage)
     path = folder / f"{key}.npz"
     lengths = [ep.length + 1 for ep in episodes]
-    features = _read_cache(path) if path.exists() else None
-    if features is not None:
-        shapes = [f.shape for f in features]
-        if shapes != [(n, encoder.embed_dim) for n in lengths]:
+    width = kind.dim(encoder.embed_dim)
+    stored = _read_cache(path) if path.exists() else None
+    if stored is not None:
+        shapes = [f.shape for f in stored]
+        if shapes != [(n, width) for n in lengths]:
             raise ValueError(
                 f"feature cache {str(path)!r} does not fit: it holds {len(shapes)} episodes of shapes {shapes[:2]}..., "
-                f"the encoder gives D = {encoder.embed_dim} for {len(lengths)} episodes of {lengths[:2]}... frames. "
+                f"the encoder gives F = {width} ({kind.spec}) for {len(lengths)} episodes of {lengths[:2]}... frames. "
                 "It was written by something else; delete it and rerun"
             )
-        return CachedFeatures(features, path, from_cache=True, frames_encoded=0)
+        loaded = [f.astype(np.float32) for f in stored]
+        return CachedFeatures(loaded, path, from_cache=True, frames_encoded=0, size_bytes=path.stat().st_size)
     frames = episode_frames(demo_path, episodes, env_id, env_kwargs, camera, image_size)
-    pipeline = FeaturePipeline.for_frames(encoder, image_size, dtype=dtype, owner="spark_gym.bc")
-    features = [pipeline.episode_features(clip) for clip in frames]
+    pipeline = FeaturePipeline.for_frames(encoder, image_size, dtype=dtype, features=kind.spec, owner="spark_gym.bc")
+    computed = [pipeline.episode_features(clip).astype(storage) for clip in frames]
     folder.mkdir(parents=True, exist_ok=True)
     remove_stale_staging(path, ".tmp.npz")
     staging = staging_path(path, ".tmp.npz")
-    np.savez(staging, **{f"episode_{i}": f for i, f in enumerate(features)})
+    np.savez(staging, **{f"episode_{i}": f for i, f in enumerate(computed)})
     publish_file(staging, path, replace=True)  # an equal key means equal contents: a racing twin may win
-    return CachedFeatures(features, path, from_cache=False, frames_encoded=sum(lengths))
+    size = path.stat().st_size
+    LOG.info("feature cache %s: %d frames of %s (%d values each, %s), %.1f MiB", path, sum(lengths), kind.spec,
+             width, storage, size / 2**20)  # fmt: skip
+    # The rows returned are the stored ones (float16-rounded when so stored): a rerun from the cache trains alike.
+    return CachedFeatures([f.astype(np.float32) for f in computed], path, from_cache=False,
+                          frames_encoded=sum(lengths), size_bytes=size)  # fmt: skip
 
 
 def _read_cache(path: Path) -> list[np.ndarray] | None:

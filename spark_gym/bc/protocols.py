@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 ACTIVATIONS = ("relu", "tanh")
+CAMERA_MODES = ("average", "fuse")
 CRITERIA = ("last", "any", "score")
 PAPER_CROP = 224 / 256  # CortexBench and R3M: render 256, resize 256, centre-crop 224
 R3M_KITCHEN_CAMERAS = ("left_cap2", "right_cap2")  # R3M's Kitchen views, averaged (spark_gym.envs.kitchen)
@@ -48,8 +49,18 @@ class BCProtocol:
             ``render_size = round(image_size / centre_crop)`` and the encoder resizes to that (bicubic) and keeps the
             central part (224 / 256 = 0.875 in the presets); ``None`` renders at ``image_size``, no crop.
         camera: env camera; ``None`` is the env's protocol camera (the demos' camera must match).
-        cameras: the views a study trains one policy on each and averages per seed, as R3M reports Kitchen
-            (``r3m-kitchen``: ``left_cap2`` and ``right_cap2``); ``None``: ``camera`` alone. ``run_bc`` runs one camera.
+        cameras: several views (``r3m-kitchen``: ``left_cap2`` and ``right_cap2``); ``None``: ``camera`` alone. What
+            happens to them is ``camera_mode``'s.
+        camera_mode: ``"average"`` (R3M's report: a study trains one policy per camera and averages per seed;
+            ``run_bc`` itself then runs ``camera`` alone) or ``"fuse"`` (one policy on every camera's features, one
+            batched forward per step; ``run_bc`` runs it).
+        camera_fusion: with ``camera_mode="fuse"``: ``"concat"`` or ``"mean"`` over the cameras' features.
+        features: a frame's feature: ``"cls"`` (the papers'), ``"mean"``, ``"cls+mean"`` or ``"tokens:KxK"``.
+        neck: between the features and the MLP: ``"auto"`` (``conv`` for token features, else ``none``), ``"none"``,
+            ``"conv"`` (CortexBench's compression layer) or ``"attention"`` (:mod:`spark_gym.necks`).
+        neck_flat_size: a conv neck's output per view, C x K x K (eai-vc: 2048).
+        cache_storage: the demo feature cache's dtype on disk, ``"float32"`` or ``"float16"`` (half the size, for
+            token features; training then sees float16-rounded features).
         frame_stack: frames of history in the policy input.
         fusion: ``"concat"`` or ``"flare"`` (CortexBench's feature deltas).
         proprio: append the env's proprioception to the features.
@@ -76,6 +87,12 @@ class BCProtocol:
     centre_crop: float | None = None
     camera: str | None = None
     cameras: tuple[str, ...] | None = None
+    camera_mode: str = "average"
+    camera_fusion: str = "concat"
+    features: str = "cls"
+    neck: str = "auto"
+    neck_flat_size: int = 2048
+    cache_storage: str = "float32"
     frame_stack: int = 3
     fusion: str = "flare"
     proprio: bool = True
@@ -97,7 +114,23 @@ class BCProtocol:
         self.hidden = tuple(int(h) for h in self.hidden)
         self.seeds = tuple(int(s) for s in self.seeds)
         self.cameras = check_cameras(self.cameras, "BCProtocol.cameras", "or None for `camera` alone")
-        for name in ("demos", "image_size", "frame_stack", "batch_size", "eval_every", "eval_episodes", "chunk"):
+        from spark_gym.necks import resolve_neck
+        from spark_gym.wrappers import FeatureKind
+
+        if self.camera_mode not in CAMERA_MODES:
+            raise ValueError(
+                f"BCProtocol.camera_mode={self.camera_mode!r} is unknown; use 'average' (one policy per camera, R3M's "
+                "report) or 'fuse' (one policy on all cameras)"
+            )
+        if self.cache_storage not in ("float32", "float16"):
+            raise ValueError(f"BCProtocol.cache_storage={self.cache_storage!r} is unknown; use 'float32' or 'float16'")
+        if self.camera_fusion not in ("concat", "mean"):
+            raise ValueError(f"BCProtocol.camera_fusion={self.camera_fusion!r} is unknown; use 'concat' or 'mean'")
+        self.features = FeatureKind.parse(self.features, "BCProtocol").spec
+        resolve_neck(self.neck, self.features, "BCProtocol")
+        names = ("demos", "image_size", "frame_stack", "batch_size", "eval_every", "eval_episodes", "chunk",
+                 "neck_flat_size")  # fmt: skip
+        for name in names:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"BCProtocol.{name}={value!r} must be an int >= 1")
@@ -138,7 +171,23 @@ class BCProtocol:
             "frame_stack": self.frame_stack,
             "fusion": self.fusion,
             "dtype": "float32",
+            "features": self.features,
+            "camera_fusion": self.camera_fusion,
         }
+
+    @property
+    def fused_cameras(self) -> tuple[str, ...] | None:
+        """The cameras one policy sees together (``camera_mode="fuse"`` with several ``cameras``), else ``None``."""
+        if self.camera_mode == "fuse" and self.cameras is not None and len(self.cameras) > 1:
+            return self.cameras
+        return None
+
+    @property
+    def resolved_neck(self) -> str:
+        """``neck`` with ``auto`` decided by ``features``."""
+        from spark_gym.necks import resolve_neck
+
+        return resolve_neck(self.neck, self.features, "BCProtocol")
 
     @property
     def step_based(self) -> bool:

@@ -105,13 +105,18 @@ def load_training_data(
                 f"criterion {protocol.criterion!r} needs success flags, which {meta.env_id!r} does not have; use "
                 "criterion='score' (DMC: return / 1000)"
             )
-        camera = protocol.camera or meta.env_kwargs.get("camera")
-        env_kwargs = {**meta.env_kwargs, "image_size": protocol.render_size}
-        if camera is not None:
+        # A file observed from several cameras records cameras=[...]: one camera's policy takes the first of them.
+        camera = protocol.camera or meta.camera
+        cameras = protocol.fused_cameras or (camera,)
+        env_kwargs = {key: value for key, value in meta.env_kwargs.items() if key not in ("camera", "cameras")}
+        env_kwargs["image_size"] = protocol.render_size
+        if protocol.fused_cameras is not None:
+            env_kwargs["cameras"] = list(protocol.fused_cameras)
+        elif camera is not None:
             env_kwargs["camera"] = camera
-        view = (camera, protocol.render_size)
         stored = set(demo_file.views)
-        episodes = [demo_file.episode(i, pixels=[view] if view in stored else False) for i in range(protocol.demos)]
+        views = [view for view in ((c, protocol.render_size) for c in cameras) if view in stored]
+        episodes = [demo_file.episode(i, pixels=views or False) for i in range(protocol.demos)]
     proprio = [ep.proprio for ep in episodes] if protocol.proprio else None
     if proprio is not None and proprio[0].shape[1] == 0:
         raise ValueError(f"protocol {protocol.name!r} asks for proprio but {meta.env_id!r} has none; set proprio=False")
@@ -119,23 +124,50 @@ def load_training_data(
         inputs = [ep.states.astype(np.float32) for ep in episodes]
         x, y = training_arrays(inputs, None, [ep.actions for ep in episodes], protocol.chunk)
         return x, y, env_kwargs, {"source": "oracle-state", "state_dim": int(x.shape[1])}
-    if camera is None:
+    if camera is None and protocol.fused_cameras is None:
         raise ValueError(f"no camera for {meta.env_id!r}: set the protocol's camera")
-    from spark_gym.wrappers import FeaturePipeline
+    from spark_gym.wrappers import CAMERA_PREFIX, FeaturePipeline
 
     options = protocol.pipeline_options()
-    pipeline = FeaturePipeline.for_frames(encoder, protocol.render_size, episodes[0].proprio.shape[1], **options)
-    cached = cached_features(
-        demos, episodes, encoder, env_id=meta.env_id, env_kwargs=meta.env_kwargs, camera=camera,
-        image_size=protocol.render_size, dtype=str(options["dtype"]), cache_dir=cache_dir,
-    )  # fmt: skip
+    pipeline = FeaturePipeline.for_frames(encoder, protocol.render_size, episodes[0].proprio.shape[1],
+                                          cameras=protocol.fused_cameras, **options)  # fmt: skip
+    # One cache entry per camera, in the order the live env's observation Dict (and so the pipeline) has them.
+    order = (
+        [key.removeprefix(CAMERA_PREFIX) for key in pipeline.layout.pixel_keys] if protocol.fused_cameras else cameras
+    )
+    per_camera = [
+        cached_features(
+            demos, episodes, encoder, env_id=meta.env_id, env_kwargs=meta.env_kwargs, camera=str(view),
+            image_size=protocol.render_size, dtype=str(options["dtype"]), cache_dir=cache_dir,
+            features=protocol.features, storage=protocol.cache_storage,
+        )
+        for view in order
+    ]  # fmt: skip
     # The same pipeline as the online evaluation's wrapper: rows equal the observations it returns.
     use_proprio = pipeline.layout.proprio_key is not None
-    inputs = [pipeline.episode_inputs(features=f, proprio=ep.proprio if use_proprio else None)
-              for f, ep in zip(cached.features, episodes, strict=True)]  # fmt: skip
+    inputs = [
+        pipeline.episode_inputs(features=pipeline.fuse_cameras([c.features[i] for c in per_camera]),
+                                proprio=ep.proprio if use_proprio else None)
+        for i, ep in enumerate(episodes)
+    ]  # fmt: skip
     x, y = training_arrays(inputs, None, [ep.actions for ep in episodes], protocol.chunk)
-    info = {"cache": str(cached.path), "from_cache": cached.from_cache, "frames_encoded": cached.frames_encoded}
+    first = per_camera[0]
+    info = {
+        "cache": str(first.path) if len(per_camera) == 1 else [str(c.path) for c in per_camera],
+        "from_cache": all(c.from_cache for c in per_camera),
+        "frames_encoded": sum(c.frames_encoded for c in per_camera),
+        "cache_bytes": sum(c.size_bytes for c in per_camera),
+        "layout": pipeline.feature_layout.to_dict(),
+    }
     return x, y, env_kwargs, info
+
+
+def make_policy(protocol: BCProtocol, input_dim: int, output_dim: int, layout: dict[str, Any] | None) -> BCPolicy:
+    """The protocol's policy for inputs of ``layout`` (``FeatureLayout.to_dict()``; ``None``: the oracle state)."""
+    neck = "none" if layout is None else protocol.resolved_neck
+    options = {"flat_size": protocol.neck_flat_size} if neck == "conv" else {}
+    return BCPolicy(input_dim, output_dim, protocol.hidden, protocol.activation, protocol.batchnorm, neck=neck,
+                    neck_layout=layout, neck_options=options)  # fmt: skip
 
 
 def _eval_points(protocol: BCProtocol) -> tuple[int, list[int]]:
@@ -146,14 +178,16 @@ def _eval_points(protocol: BCProtocol) -> tuple[int, list[int]]:
 
 
 def train_seed(
-    x: np.ndarray, y: np.ndarray, protocol: BCProtocol, seed: int, evaluate_at: Any, progress: Any = None
-) -> tuple[SeedResult, BCPolicy]:
+    x: np.ndarray, y: np.ndarray, protocol: BCProtocol, seed: int, evaluate_at: Any, progress: Any = None,
+    layout: dict[str, Any] | None = None,
+) -> tuple[SeedResult, BCPolicy]:  # fmt: skip
     """Train one policy; call ``evaluate_at(policy) -> EvalResult`` at the protocol's evaluation points. Returns the
-    curve and the final policy."""
+    curve and the final policy. ``layout``: the inputs' ``FeatureLayout.to_dict()`` (a neck reads it; ``None``:
+    the oracle state)."""
     torch.manual_seed(seed)
     generator = torch.Generator().manual_seed(seed)
     inputs, targets = torch.from_numpy(x), torch.from_numpy(y)
-    policy = BCPolicy(x.shape[1], y.shape[1], protocol.hidden, protocol.activation, protocol.batchnorm)
+    policy = make_policy(protocol, x.shape[1], y.shape[1], layout)
     optimizer = torch.optim.Adam(policy.parameters(), lr=protocol.lr)
     total, points = _eval_points(protocol)
     curve: list[dict[str, Any]] = []
@@ -245,15 +279,16 @@ def run_bc(
     loaded = _load_encoder(encoder, protocol, device)
     x, y, env_kwargs, feature_info = load_training_data(demos, protocol, encoder=loaded, env_id=env_id,
                                                         cache_dir=cache_dir)  # fmt: skip
+    layout = feature_info.get("layout")
     template = BCAgent.create(
-        BCPolicy(x.shape[1], y.shape[1], protocol.hidden, protocol.activation, protocol.batchnorm), env_id=env_id,
+        make_policy(protocol, x.shape[1], y.shape[1], layout), env_id=env_id,
         env_kwargs=env_kwargs, encoder=loaded, pipeline=protocol.pipeline_options(), chunk=protocol.chunk,
         action_space=action_space_of(env_id, env_kwargs), protocol=asdict(protocol),
         centre_crop=None if loaded is None else protocol.centre_crop,
     )  # fmt: skip
     out = Path(out_dir)
     seeds, agents = _train_seeds(x, y, protocol, template, out, num_envs=num_envs, vectorization=vectorization,
-                                 eval_workers=eval_workers, progress=progress)  # fmt: skip
+                                 eval_workers=eval_workers, progress=progress, layout=layout)  # fmt: skip
     best, final = [s.best for s in seeds], [s.final for s in seeds]
     result = BCResult(
         env_id=env_id,
@@ -292,7 +327,7 @@ def _load_encoder(encoder: str | Any | None, protocol: BCProtocol, device: str) 
 
 def _train_seeds(
     x: np.ndarray, y: np.ndarray, protocol: BCProtocol, template: BCAgent, out: Path, *, num_envs: int,
-    vectorization: EvalVectorization, eval_workers: int | None, progress: bool,
+    vectorization: EvalVectorization, eval_workers: int | None, progress: bool, layout: dict[str, Any] | None = None,
 ) -> tuple[list[SeedResult], list[str]]:  # fmt: skip
     """Train and evaluate a policy per seed of ``protocol``; save each final agent under ``out/agents/seed-<s>``.
 
@@ -311,7 +346,7 @@ def _train_seeds(
     seeds, agents = [], []
     try:
         for seed in protocol.seeds:
-            result, policy = train_seed(x, y, protocol, seed, evaluate_at, bar.update if bar else None)
+            result, policy = train_seed(x, y, protocol, seed, evaluate_at, bar.update if bar else None, layout)
             seeds.append(result)
             agents.append(str(BCAgent(policy, template.config, encoder).save(out / "agents" / f"seed-{seed}")))
     finally:

@@ -2,6 +2,7 @@
 
 spark-gym demos collect --env SparkGym/Metaworld-assembly-v0 --episodes 25 --out demos/
 spark-gym demos render --demos demos/Metaworld-assembly-v0.hdf5 --camera corner2 --size 128
+spark-gym demos render --demos demos/Kitchen-micro-open-v0.hdf5 --cameras left_cap2 right_cap2 --size 128
 spark-gym demos info --demos demos/
 spark-gym demos export-minari --demos demos/Metaworld-assembly-v0.hdf5
 spark-gym demos import-minari --dataset spark-gym/metaworld-assembly/expert-v0 --out back.hdf5
@@ -41,16 +42,22 @@ def demos_app() -> SubcommandApp:
 
 
 def render(
-    demos: str, camera: str | None = None, size: int | None = None, out: str | None = None, workers: int | None = None
+    demos: str,
+    camera: str | None = None,
+    size: int | None = None,
+    out: str | None = None,
+    workers: int | None = None,
+    cameras: list[str] | None = None,
 ) -> None:
-    """Render stored demos from a camera at a size (from the stored simulator states) into the file.
+    """Render stored demos from a camera (or several) at a size (from the stored simulator states) into the file.
 
     Args:
         demos: a demo file, or a folder of them.
-        camera: camera name (default: the file's camera).
+        camera: camera name (default: the file's camera, or every camera of a multi-camera collection).
         size: frame side, pixels (default: the file's image size).
         out: write a new file instead of updating the demo file (single files only).
         workers: worker processes (default: one per core).
+        cameras: several camera names instead of ``camera``, each stored as its own view.
     """
     from .render import demo_paths, render_demos
 
@@ -58,7 +65,8 @@ def render(
     if out is not None and len(paths) > 1:
         raise ValueError(f"out={out!r} needs a single demo file; demos={demos!r} has {len(paths)}")
     for path in paths:
-        print(f"wrote {render_demos(path, camera=camera, size=size, out=out, workers=workers, progress=True)}")
+        written = render_demos(path, camera=camera, cameras=cameras, size=size, out=out, workers=workers, progress=True)
+        print(f"wrote {written}")
 
 
 def export_minari(
@@ -68,6 +76,7 @@ def export_minari(
     size: int | None = None,
     root: str | None = None,
     author: str | None = None,
+    cameras: list[str] | None = None,
 ) -> Path:
     """Export a demo file as a Minari dataset (image observations, stored losslessly).
 
@@ -78,15 +87,24 @@ def export_minari(
         size: their side, pixels (default: the stored or the file's size).
         root: Minari's datasets folder (default: ``$MINARI_DATASETS_PATH`` or ``~/.minari/datasets``).
         author: dataset author, recorded by Minari.
+        cameras: several cameras instead of ``camera``: one view per camera, recorded as the env made with
+            ``cameras=[...]`` (nested as ``observations["pixels"][<camera>]``; a multi-camera collection exports all
+            of its cameras by default).
     """
     from . import minari_io
 
+    if cameras is not None:
+        if camera is not None:
+            raise ValueError(f"camera={camera!r} and cameras={cameras!r} were both given; pass one of them")
+        return minari_io.export_minari(demos, dataset_id, cameras=cameras, size=size, root=root, author=author)
     view = None
     if camera is not None or size is not None:
         from .storage import read_meta
 
         meta = read_meta(demos)
-        view = (camera or meta.env_kwargs["camera"], size or int(meta.env_kwargs["image_size"]))
+        if camera is None and meta.env_kwargs.get("cameras") is not None:  # a multi-camera file: all, at that size
+            return minari_io.export_minari(demos, dataset_id, size=size, root=root, author=author)
+        view = (camera or meta.camera, size or int(meta.env_kwargs["image_size"]))
     return minari_io.export_minari(demos, dataset_id, view=view, root=root, author=author)
 
 

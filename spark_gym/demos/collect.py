@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -62,7 +63,7 @@ def record_episode(env: Any, seed: int, act: Any, *, pixels: bool = False) -> Ep
         env: a registered env as ``gym.make`` returns it (its time limit ends the episode).
         seed: the reset seed.
         act: step index -> action, float32 (A,); the episode ends early if it returns ``None``.
-        pixels: keep the live frames (at the env's camera and image size).
+        pixels: keep the live frames (at the env's image size, one view per observed camera: ``camera_names``).
 
     Returns:
         The :class:`~spark_gym.demos.storage.Episode`, with simulator states and model state.
@@ -74,7 +75,8 @@ def record_episode(env: Any, seed: int, act: Any, *, pixels: bool = False) -> Ep
         sim_states, states = [unwrapped.get_sim_state()], [np.asarray(info["state"], np.float64)]
         model_state = unwrapped.get_model_state()
         proprio = [obs["proprio"]] if "proprio" in obs else None
-        frames = [obs["pixels"]] if pixels else None
+        keys = unwrapped.pixel_keys  # camera -> observation key
+        frames = {camera: [obs[key]] for camera, key in keys.items()} if pixels else None
         actions, rewards, successes = [], [], []
         terminated = truncated = False
         score = None
@@ -92,7 +94,8 @@ def record_episode(env: Any, seed: int, act: Any, *, pixels: bool = False) -> Ep
             if proprio is not None:
                 proprio.append(obs["proprio"])
             if frames is not None:
-                frames.append(obs["pixels"])
+                for camera, key in keys.items():
+                    frames[camera].append(obs[key])
             if terminated or truncated:
                 score = info.get("score")
                 break
@@ -113,8 +116,8 @@ def record_episode(env: Any, seed: int, act: Any, *, pixels: bool = False) -> Ep
         truncated=bool(truncated),
         score=None if score is None else float(score),
     )
-    if frames is not None:
-        episode.pixels[(unwrapped.camera_name, unwrapped.image_size)] = np.stack(frames)
+    for camera, camera_frames in (frames or {}).items():
+        episode.pixels[(camera, unwrapped.image_size)] = np.stack(camera_frames)
     return episode
 
 
@@ -176,6 +179,7 @@ def collect_demos(
     noise: float = 0.0,
     image_size: int = 224,
     camera: str | None = None,
+    cameras: Sequence[str] | None = None,
     render_quality: str = "fast",
     pixels: bool = False,
     workers: int | None = None,
@@ -192,6 +196,8 @@ def collect_demos(
         seed: attempt ``i`` resets with ``seed + i``.
         noise: Gaussian action noise of the expert (std, action units, >= 0).
         image_size, camera, render_quality: the env's (recorded in the file; frames only with ``pixels``).
+        cameras: several cameras instead of ``camera``: the env is made with ``cameras=[...]`` (recorded so in
+            ``env_kwargs``), ``pixels`` stores a view per camera and ``render_demos`` renders them all by default.
         pixels: also store the live frames (otherwise render later with ``render_demos``).
         workers: processes (> 0); ``None``: one per core. Each runs its own simulator.
         max_attempts: give up after this many attempts (default ``ATTEMPTS_FACTOR * episodes``).
@@ -204,6 +210,8 @@ def collect_demos(
     """
     from spark_gym.processes import check_not_bootstrapping
 
+    from ..envs.base import check_cameras
+
     check_not_bootstrapping("collect_demos")
     env_id = resolve_env_id(env)
     episodes = check_positive_int(episodes, "episodes", "demos to keep, e.g. 25")
@@ -214,11 +222,16 @@ def collect_demos(
         raise ValueError(f"max_attempts={max_attempts} must be >= episodes={episodes}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed={seed!r} must be an int >= 0 (attempt i resets with seed + i)")
+    names = check_cameras("collect_demos", camera, cameras)
     path = check_writable_target(default_path(out, env_id), overwrite=overwrite)
     kwargs: dict[str, Any] = {"image_size": image_size, "render_quality": render_quality}
     if camera is not None:
         kwargs["camera"] = camera
-    expert_name, kwargs["camera"], suite = _check_task(env_id, kwargs, noise)
+    if names is not None:
+        kwargs["cameras"] = list(names)
+    expert_name, observed, suite = _check_task(env_id, kwargs, noise)
+    if names is None:
+        kwargs["camera"] = observed[0]  # the default camera resolved, so the file names its view
     has_success = suite != "DeepMind Control"
     seeds = (int(seed) + i for i in range(max_attempts))
     results = ordered_map(
@@ -248,9 +261,9 @@ def collect_demos(
         return writer.close(meta)
 
 
-def _check_task(env_id: str, env_kwargs: dict[str, Any], noise: float) -> tuple[str, str, str]:
-    """(expert class name, the env's camera, its suite), from one env made here: bad kwargs, a missing suite or a
-    task without an expert fail before any worker starts."""
+def _check_task(env_id: str, env_kwargs: dict[str, Any], noise: float) -> tuple[str, tuple[str, ...], str]:
+    """(expert class name, the env's observed cameras, its suite), from one env made here: bad kwargs, a missing
+    suite or a task without an expert fail before any worker starts."""
     import gymnasium as gym
 
     from .experts import make_expert
@@ -258,7 +271,7 @@ def _check_task(env_id: str, env_kwargs: dict[str, Any], noise: float) -> tuple[
     probe = gym.make(env_id, **env_kwargs)
     try:
         expert_name = type(make_expert(probe.unwrapped, noise=noise)).__name__
-        return expert_name, probe.unwrapped.camera_name, probe.unwrapped.suite
+        return expert_name, tuple(probe.unwrapped.camera_names), probe.unwrapped.suite
     finally:
         probe.close()
 

@@ -10,6 +10,13 @@ episode seed; its model state, score and final flags ride in the episode metadat
 demo file's attributes ride in the dataset metadata (``spark_gym``, JSON). ``env_spec`` is the registered
 id with the file's kwargs, so ``dataset.recover_environment()`` makes the env the demos came from.
 
+Exported with several ``cameras``, the env is the multi-camera one (``cameras=[...]``), whose observations are
+``{"pixels/<camera>": uint8 (S, S, 3), ...[, "proprio"]}``. Minari's HDF5 storage reads a ``/`` in a key as a group
+(a flat ``"pixels/<camera>"`` key is written but cannot be read back), so the dataset nests them:
+``observations["pixels"][<camera>]`` uint8 (T+1, S, S, 3), stored at the very path ``observations/pixels/<camera>``
+of the env's key; ``dataset.observation_space["pixels"][c]`` equals the recovered env's
+``observation_space["pixels/" + c]``.
+
 Importing such a dataset gives back the demo file exactly; other Minari datasets import too (their
 observations become ``pixels`` / ``proprio`` / ``states``), without simulator states.
 """
@@ -20,14 +27,14 @@ import contextlib
 import json
 import os
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..errors import require
-from .render import make_render_env, render_episode
+from .render import make_render_env, render_episode_cameras
 from .storage import DemoFile, DemoMeta, Episode, View
 from .writer import DemoWriter, check_writable_target
 
@@ -62,6 +69,8 @@ def export_minari(
     dataset_id: str | None = None,
     *,
     view: View | None = None,
+    cameras: Sequence[str] | None = None,
+    size: int | None = None,
     root: str | os.PathLike | None = None,
     author: str | None = None,
     author_email: str | None = None,
@@ -73,45 +82,94 @@ def export_minari(
     Args:
         demos: a demo file.
         dataset_id: Minari id, ``namespace/name/dataset-vN``; default ``default_dataset_id(env id)``.
-        view: ``(camera, size)`` of the image observations; default the file's only stored view, else the
-            file's camera and image size. Frames that are not stored are rendered from the states.
+        view: ``(camera, size)`` of the image observations (key ``pixels``); default the file's only stored view,
+            else the file's camera and image size. Frames that are not stored are rendered from the states.
+        cameras: several cameras instead of ``view``, in this order: the dataset's env is made with
+            ``cameras=[...]`` (its ``pixels/<camera>`` keys), its observations nest them as
+            ``observations["pixels"][<camera>]`` (see the module notes). A file collected with several cameras
+            exports them all by default.
+        size: their side, pixels, instead of ``view``'s (default: the file's image size).
         root: Minari's datasets folder (default: ``MINARI_DATASETS_PATH`` or ``~/.minari/datasets``).
         author, author_email, code_permalink, description: Minari's dataset metadata.
 
     Raises:
-        ValueError: the dataset exists already, or the view is not stored and cannot be rendered.
+        ValueError: the dataset exists already, a view is not stored and cannot be rendered, or ``view`` is given
+            with ``cameras`` or ``size``.
     """
     minari = require("minari", EXTRA)
     import gymnasium as gym
 
     import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
+    from spark_gym.envs.base import check_cameras, check_size
 
     with DemoFile(demos) as file:
         meta, stored, has_states = file.meta, file.views, file.has_sim_states
         episodes = [file.episode(i, pixels=False) for i in range(len(file))]
-    if view is None:
-        view = stored[0] if len(stored) == 1 else (meta.env_kwargs["camera"], int(meta.env_kwargs["image_size"]))
-    view = (str(view[0]), int(view[1]))
-    if view not in stored and not has_states:
-        raise ValueError(f"view={view} is not stored in {str(demos)!r} (stored: {stored}), which has no states either")
+    if view is not None and (cameras is not None or size is not None):
+        raise ValueError(
+            f"view={view} was given with cameras={cameras!r} / size={size!r}; pass view=(camera, size) for one camera "
+            "or cameras=[...] (and size) for several"
+        )
+    names = check_cameras("export_minari", None, cameras)
+    if names is None and view is None and meta.env_kwargs.get("cameras") is not None:
+        names = meta.cameras  # a multi-camera collection: all of its cameras
+    if names is None and view is None and size is not None:
+        check_size("export_minari", "size", size)
+        view = (meta.env_kwargs["camera"], int(size))
+    if names is not None:
+        if size is None:
+            size = int(meta.env_kwargs["image_size"])
+        check_size("export_minari", "size", size)
+        size = int(size)
+        views = [(name, size) for name in names]
+        base = {k: v for k, v in meta.env_kwargs.items() if k not in ("camera", "cameras")}
+        env_kwargs = {**base, "cameras": list(names), "image_size": size}
+        recorded: dict[str, Any] = {"view": [names[0], size], "cameras": list(names)}
+    else:
+        if view is None:
+            default = (meta.env_kwargs["camera"], int(meta.env_kwargs["image_size"]))
+            view = stored[0] if len(stored) == 1 else default
+        view = (str(view[0]), int(view[1]))
+        views = [view]
+        env_kwargs = {**meta.env_kwargs, "camera": view[0], "image_size": view[1]}
+        env_kwargs.pop("cameras", None)
+        recorded = {"view": list(view)}
+    missing = [v for v in views if v not in stored]
+    if missing and not has_states:
+        raise ValueError(
+            f"view(s) {missing} are not stored in {str(demos)!r} (stored: {stored}), which has no states either"
+        )
     dataset_id = default_dataset_id(meta.env_id) if dataset_id is None else dataset_id
-    env = gym.make(meta.env_id, **{**meta.env_kwargs, "camera": view[0], "image_size": view[1]})
-    renderer = None if view in stored else make_render_env(meta.env_id, meta.env_kwargs)
-    camera = None if renderer is None else renderer.make_camera(*view)
+    env = gym.make(meta.env_id, **env_kwargs)
+    observation_space = env.observation_space
+    if names is not None:  # pixels/<camera> nested as pixels -> <camera> (Minari's HDF5 storage)
+        spaces = env.observation_space.spaces
+        nested = {"pixels": gym.spaces.Dict({c: spaces[f"pixels/{c}"] for c in names}, sort_keys=False)}
+        nested |= {key: space for key, space in spaces.items() if not key.startswith("pixels/")}
+        observation_space = gym.spaces.Dict(nested, sort_keys=False)
+    renderer = make_render_env(meta.env_id, meta.env_kwargs) if missing else None
+    cams: list[Any] = []
     try:
+        cams.extend(renderer.make_camera(*v) for v in missing)
         buffers = []
         with DemoFile(demos) as file:
             for i, episode in enumerate(episodes):
-                frames = file.episode(i, pixels=view).pixels[view] if renderer is None else None
-                if frames is None:
-                    frames = render_episode(renderer, episode, renderer=camera)
-                buffers.append(_buffer(minari, i, episode, frames))
+                frames = file.episode(i, pixels=[v for v in views if v in stored]).pixels
+                if missing:
+                    rendered = render_episode_cameras(renderer, episode, [c for c, _ in missing], renderers=cams)
+                    frames.update({(c, s): rendered[c] for c, s in missing})
+                if names is None:
+                    observations: dict[str, Any] = {"pixels": frames[views[0]]}
+                else:
+                    observations = {"pixels": {camera: frames[v] for camera, v in zip(names, views, strict=True)}}
+                buffers.append(_buffer(minari, i, episode, observations))
         with _datasets_root(root), warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*is set to None", category=UserWarning)
             dataset = minari.create_dataset_from_buffers(
                 dataset_id,
                 buffers,
                 env=env,
+                observation_space=observation_space,
                 algorithm_name=meta.expert,
                 author=author,
                 author_email=author_email,
@@ -121,25 +179,27 @@ def export_minari(
                 jpeg_encoding=False,
             )
             dataset.storage.update_metadata(
-                {"spark_gym": json.dumps({**meta.to_attrs(), "view": list(view), "episodes": len(episodes)})}
+                {"spark_gym": json.dumps({**meta.to_attrs(), **recorded, "episodes": len(episodes)})}
             )
             dataset.storage.update_episode_metadata([_episode_metadata(e) for e in episodes])
             return Path(dataset.storage.data_path).parent
     finally:
         env.close()
+        for cam in cams:
+            cam.close()
         if renderer is not None:
-            camera.close()
             renderer.close()
 
 
 _REQUIREMENTS = ("mujoco", "metaworld", "gymnasium-robotics", "dm-control")
 
 
-def _buffer(minari: Any, index: int, episode: Episode, frames: np.ndarray) -> Any:
+def _buffer(minari: Any, index: int, episode: Episode, pixels: dict[str, Any]) -> Any:
+    """One episode as Minari's buffer; ``pixels``: ``{"pixels": frames}`` or ``{"pixels": {camera: frames}}``."""
     from minari.data_collector import EpisodeBuffer
 
     T = episode.length
-    observations: dict[str, np.ndarray] = {"pixels": frames}
+    observations: dict[str, np.ndarray] = dict(pixels)
     if episode.proprio.shape[1]:
         observations["proprio"] = episode.proprio
     infos: dict[str, np.ndarray] = {"state": episode.states}
@@ -246,9 +306,16 @@ def _episode(raw: Any, extra: dict[str, Any], view: View) -> Episode:
     states = np.zeros((T + 1, 0), np.float64)
     parts = obs if isinstance(obs, dict) else {"pixels" if np.asarray(obs).ndim == 4 else "state": obs}
     for key, value in parts.items():
+        if key == "pixels" and isinstance(value, dict):  # exported with several cameras: pixels -> <camera>
+            for camera, frames in value.items():
+                frames = np.asarray(frames)
+                pixels[(str(camera), view[1] or frames.shape[1])] = frames.astype(np.uint8)
+            continue
         value = np.asarray(value)
         if key == "pixels" and value.ndim == 4:
             pixels[(view[0], view[1] or value.shape[1])] = value.astype(np.uint8)
+        elif key.startswith("pixels/") and value.ndim == 4:  # a multi-camera env's pixels/<camera>
+            pixels[(key.removeprefix("pixels/"), view[1] or value.shape[1])] = value.astype(np.uint8)
         elif key == "proprio":
             proprio = value.astype(np.float32).reshape(T + 1, -1)
         elif value.dtype != object:

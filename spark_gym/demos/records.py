@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from typing import Any
@@ -72,6 +73,30 @@ class Episode:
         """Sum of the rewards."""
         return float(np.sum(self.rewards))
 
+    def camera_frames(self, cameras: Sequence[str], size: int) -> dict[str, np.ndarray]:
+        """The loaded frames of several cameras at one size, by camera in the order given.
+
+        Args:
+            cameras: camera names, e.g. ``["left_cap2", "right_cap2"]``.
+            size: frame side, pixels.
+
+        Returns:
+            camera -> uint8 (T+1, size, size, 3) (the arrays of ``pixels``, not copies).
+
+        Raises:
+            ValueError: a view ``(camera, size)`` is not among the loaded ``pixels``.
+        """
+        if isinstance(cameras, str):
+            raise TypeError(f"cameras={cameras!r} must be a list of camera names, e.g. cameras=[{cameras!r}]")
+        missing = [camera for camera in cameras if (camera, int(size)) not in self.pixels]
+        if missing:
+            raise ValueError(
+                f"this episode holds no {int(size)} px frames of camera(s) {missing} (loaded views: "
+                f"{sorted(self.pixels) or 'none'}); read them with DemoFile.camera_frames, or render them first: "
+                f"spark-gym demos render --cameras {' '.join(missing)} --size {int(size)}"
+            )
+        return {camera: self.pixels[(camera, int(size))] for camera in cameras}
+
 
 @dataclass
 class DemoMeta:
@@ -79,7 +104,8 @@ class DemoMeta:
 
     Attributes:
         env_id: the registered id, e.g. ``"SparkGym/Metaworld-assembly-v0"``.
-        env_kwargs: the ``gym.make`` keyword arguments (``image_size``, ``camera``, ``render_quality``).
+        env_kwargs: the ``gym.make`` keyword arguments (``image_size``, ``render_quality``, and ``camera`` or, for
+            a multi-camera env, ``cameras``); ``cameras`` lists the observed cameras either way.
         suite: ``"Meta-World"``, ``"Kitchen"`` or ``"DeepMind Control"``.
         expert: the expert's class name (or where imported data came from).
         noise: the expert's action noise (std, action units).
@@ -106,6 +132,20 @@ class DemoMeta:
     source: str = "spark-gym demos collect"
     created: str = ""
     format_version: int = FORMAT_VERSION
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """The cameras the env was observed from: ``env_kwargs["cameras"]``, else ``(env_kwargs["camera"],)``, else
+        ``()`` (an imported file that names none)."""
+        if self.env_kwargs.get("cameras") is not None:
+            return tuple(self.env_kwargs["cameras"])
+        camera = self.env_kwargs.get("camera")
+        return () if camera is None else (str(camera),)
+
+    @property
+    def camera(self) -> str | None:
+        """The file's first camera (the one a single-camera reader takes), or ``None`` when it names none."""
+        return self.cameras[0] if self.cameras else None
 
     def to_attrs(self) -> dict[str, Any]:
         return {

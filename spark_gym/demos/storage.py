@@ -2,9 +2,9 @@
 
 Layout (format ``"spark-gym-demos"``, version ``FORMAT_VERSION`` = 1)::
 
-    /                       attrs: format, format_version, env_id, env_kwargs (JSON: image_size, camera,
-                            render_quality), suite, expert, noise, seed, episodes, episodes_requested,
-                            episodes_tried, has_success, sim_state_spec, model_state_fields (JSON),
+    /                       attrs: format, format_version, env_id, env_kwargs (JSON: image_size, camera or
+                            cameras (a multi-camera env), render_quality), suite, expert, noise, seed, episodes,
+                            episodes_requested, episodes_tried, has_success, sim_state_spec, model_state_fields (JSON),
                             versions (JSON: spark-gym, mujoco, the suite's package...), source, created
     /episodes/000000        attrs: seed, length T, terminated, truncated, success (final step; absent
                             without success), score (DMC: return / 1000), return
@@ -15,7 +15,8 @@ Layout (format ``"spark-gym-demos"``, version ``FORMAT_VERSION`` = 1)::
         proprio             float32 (T+1, P)    obs["proprio"] (absent where the task has none)
         sim_states          float64 (T+1, N)    env.get_sim_state() at reset and after each step
         model_state         float64 (M,)        env.get_model_state() after reset
-        pixels/<camera>/<S> uint8 (T+1, S, S, 3) optional frames; attrs render_quality
+        pixels/<camera>/<S> uint8 (T+1, S, S, 3) optional frames; attrs render_quality (one per camera and size:
+                            a multi-camera env's cameras are views side by side)
 
 Step ``t`` pairs ``states[t]`` / ``pixels[t]`` (what the policy saw) with ``actions[t]``; index ``T`` is the
 final observation. ``sim_states`` plus ``model_state`` re-render any camera at any size (the frames equal
@@ -31,7 +32,7 @@ import importlib
 import json
 import os
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -226,6 +227,39 @@ class DemoFile:
                 raise Damaged(f"the {view} frames do not match their SHA-256")
             episode.pixels[(view[0], int(view[1]))] = frames
         return episode
+
+    def camera_frames(
+        self, index: int, cameras: Sequence[str] | None = None, size: int | None = None
+    ) -> dict[str, np.ndarray]:
+        """Episode ``index``'s frames of several cameras at one size, read together: camera -> frames.
+
+        Args:
+            index: the episode.
+            cameras: camera names (``None``: the file's cameras, ``meta.cameras``), in the order wanted.
+            size: frame side, pixels (``None``: the file's ``image_size``).
+
+        Returns:
+            camera -> uint8 (T+1, size, size, 3), in the order of ``cameras``.
+
+        Raises:
+            ValueError: a view is not stored (render it: ``spark-gym demos render --cameras ...``), or the file
+                names no camera and ``cameras`` is ``None``.
+
+        Example:
+            >>> with DemoFile("demos/Kitchen-micro-open-v0.hdf5") as demos:
+            ...     frames = demos.camera_frames(0, ["left_cap2", "right_cap2"], 224)
+        """
+        if isinstance(cameras, str):
+            raise TypeError(f"cameras={cameras!r} must be a list of camera names, e.g. cameras=[{cameras!r}]")
+        cameras = self.meta.cameras if cameras is None else tuple(cameras)
+        if not cameras:
+            raise ValueError(f"{str(self.path)!r} names no camera in its env_kwargs: pass cameras=[...]")
+        if size is None:
+            if "image_size" not in self.meta.env_kwargs:
+                raise ValueError(f"{str(self.path)!r} records no image_size in its env_kwargs: pass size=...")
+            size = int(self.meta.env_kwargs["image_size"])
+        views = [(camera, int(size)) for camera in cameras]
+        return self.episode(index, pixels=views).camera_frames(cameras, int(size))
 
     def __iter__(self) -> Iterator[Episode]:
         for i in range(len(self)):

@@ -2,13 +2,15 @@
 
 A suite subclass builds its simulator and says how to reset, step, read proprioception and score
 success; this base turns that into ``Dict(pixels=uint8 (S, S, 3)[, proprio=float32 (k,)])``
-observations rendered by :class:`~spark_gym.envs.rendering.Camera`.
+observations rendered by :class:`~spark_gym.envs.rendering.Camera`, or, with ``cameras=[...]``, one
+``pixels/<camera>`` entry per camera (``pixel_key``).
 """
 
 from __future__ import annotations
 
 import abc
 import difflib
+from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -44,23 +46,86 @@ def unknown_name(kind: str, name: str, valid: list[str] | tuple[str, ...], argum
     return ValueError(f"{argument}={name!r} is not a {kind}.{hint} Valid: {', '.join(valid)}")
 
 
+PIXELS_KEY = "pixels"
+
+
+def pixel_key(camera: str) -> str:
+    """The observation key of ``camera``'s frames in an env made with ``cameras=[...]``: ``"pixels/<camera>"``."""
+    return f"{PIXELS_KEY}/{camera}"
+
+
+def check_cameras(owner: str, camera: Any, cameras: Any) -> tuple[str, ...] | None:
+    """``cameras`` as a tuple of distinct names (``None`` when not given); ``TypeError``/``ValueError`` naming it.
+
+    Whether each name is one of the env's cameras is checked once the simulator exists (``PixelTaskEnv._setup``).
+
+    Raises:
+        ValueError: both ``camera`` and ``cameras`` given, an empty ``cameras`` or a camera named twice.
+        TypeError: ``cameras`` is a str (or not a sequence), or one of its entries is not a str.
+    """
+    if cameras is None:
+        return None
+    if camera is not None:
+        raise ValueError(
+            f"{owner}: camera={camera!r} and cameras={cameras!r} were both given; pass one of them: camera='<name>' "
+            "for one camera (observation key 'pixels'), or cameras=['<name>', ...] for several ('pixels/<camera>')"
+        )
+    if isinstance(cameras, (str, bytes)):
+        raise TypeError(
+            f"{owner}: cameras={cameras!r} must be a list of camera names, e.g. cameras=[{cameras!r}] "
+            f"(or camera={cameras!r} for the single 'pixels' entry)"
+        )
+    if not isinstance(cameras, Sequence):
+        raise TypeError(f"{owner}: cameras={cameras!r} must be a list of camera names, e.g. cameras=['a', 'b']")
+    names = tuple(cameras)
+    if not names:
+        raise ValueError(
+            f"{owner}: cameras={cameras!r} is empty; name at least one camera, or leave cameras=None for the "
+            "default camera's single 'pixels' entry"
+        )
+    for i, name in enumerate(names):
+        if not isinstance(name, str):
+            raise TypeError(f"{owner}: cameras[{i}]={name!r} must be a camera name (str)")
+    twice = sorted({name for name in names if names.count(name) > 1})
+    if twice:
+        raise ValueError(
+            f"{owner}: cameras={list(names)!r} names {', '.join(map(repr, twice))} twice or more; name each camera once"
+        )
+    return names
+
+
 class PixelTaskEnv(gym.Env, abc.ABC):
     """Base of the registered pixel tasks.
 
     Subclasses set ``suite``, implement the ``_sim_*`` hooks and call ``_setup`` once the simulator
     exists. Observations: ``{"pixels": uint8 (S, S, 3), "proprio": float32 (k,)}`` (no ``proprio``
-    when ``proprio_dim`` is 0). ``render()`` returns the latest frame.
+    when ``proprio_dim`` is 0). With ``cameras=[c1, c2, ...]`` there is no ``pixels`` key but one
+    ``"pixels/<camera>"`` (``pixel_key``) uint8 (S, S, 3) entry per camera, in the order given (a list of one
+    camera too), then ``proprio``. ``render()`` returns the latest frame of the first camera.
 
     Every frame is a function of the simulator state alone (positions are recomputed before rendering), so
     a stored ``get_sim_state()`` / ``get_model_state()`` pair re-renders to the live frame, bit for bit, from
     any camera (``make_camera``) and at any size. Setting ``render_pixels = False`` skips rendering
-    (observations then carry an all-zero frame): demo collection stores states and renders later.
+    (observations then carry an all-zero frame for every camera): demo collection stores states and renders later.
 
     Args:
         image_size: frame side, pixels (> 0).
         camera: camera name; ``None`` picks the suite's protocol camera.
+        cameras: several camera names (a list or tuple of distinct ``valid_cameras``), observed together; not with
+            ``camera``. ``None`` (default): the single ``camera``.
         render_quality: ``"fast"`` (no shadows or reflections; default) or ``"full"``.
         render_mode: only ``"rgb_array"``.
+
+    Attributes:
+        camera_name: the camera ``render()`` shows (the first of ``camera_names``).
+        camera_names: tuple[str, ...], the observed cameras in observation order.
+        valid_cameras: tuple[str, ...], every camera of the suite.
+
+    Example:
+        >>> env = gym.make("SparkGym/Kitchen-micro-open-v0", image_size=64, cameras=["left_cap2", "right_cap2"])
+        >>> obs, info = env.reset(seed=0)
+        >>> obs["pixels/left_cap2"].shape, obs["pixels/right_cap2"].shape, obs["proprio"].shape
+        ((64, 64, 3), (64, 64, 3), (9,))
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 30}
@@ -85,11 +150,13 @@ class PixelTaskEnv(gym.Env, abc.ABC):
         *,
         image_size: int = 224,
         camera: str | None = None,
+        cameras: Sequence[str] | None = None,
         render_quality: str = "fast",
         render_mode: str | None = "rgb_array",
     ) -> None:
         name = type(self).__name__
         check_size(name, "image_size", image_size)
+        self._requested_cameras = check_cameras(name, camera, cameras)
         if render_quality not in RENDER_QUALITIES:
             raise ValueError(
                 f"{name}: render_quality={render_quality!r} is unknown; use 'fast' (no shadows or reflections) "
@@ -102,7 +169,8 @@ class PixelTaskEnv(gym.Env, abc.ABC):
         self.render_mode = render_mode
         self._requested_camera = camera
         self._frame: np.ndarray | None = None
-        self._camera: Camera | None = None
+        self._camera: Camera | None = None  # the first of _cameras: render() shows it
+        self._cameras: tuple[Camera, ...] = ()
         # False: observations carry an all-zero frame and nothing is rendered (state-only demo collection,
         # whose pixels are re-rendered later from the stored simulator states).
         self.render_pixels = True
@@ -135,7 +203,7 @@ class PixelTaskEnv(gym.Env, abc.ABC):
         flipped: tuple[str, ...] = (),
         views: dict[str, int | dict[str, Any]] | None = None,
     ) -> None:
-        """Resolve the camera, build the spaces. Call once the simulator exists.
+        """Resolve the camera(s), build the spaces. Call once the simulator exists.
 
         Args:
             cameras: valid camera names.
@@ -149,15 +217,33 @@ class PixelTaskEnv(gym.Env, abc.ABC):
         self.valid_cameras: tuple[str, ...] = tuple(cameras)
         self._flipped_cameras = tuple(flipped)
         self._camera_views = dict(views or {})
-        camera = default_camera if self._requested_camera is None else self._requested_camera
-        self._camera = self.make_camera(camera, self.image_size)
-        self.camera_name = camera
-        pixels = spaces.Box(0, 255, (self.image_size, self.image_size, 3), np.uint8)
-        parts: dict[str, spaces.Space] = {"pixels": pixels}
+        requested = self._requested_cameras
+        if requested is None:
+            names = (default_camera if self._requested_camera is None else self._requested_camera,)
+        else:
+            for i, name in enumerate(requested):
+                if name not in self.valid_cameras:
+                    raise unknown_name(f"{self.suite} camera", name, list(self.valid_cameras), f"cameras[{i}]")
+            names = requested
+        self._cameras = tuple(self.make_camera(name, self.image_size) for name in names)
+        self._camera = self._cameras[0]
+        self.camera_name = names[0]
+        self.camera_names: tuple[str, ...] = names
+        # One camera (camera=, or the default) keeps the single "pixels" key; cameras=[...] keys each camera's frames.
+        self._pixel_keys = (PIXELS_KEY,) if requested is None else tuple(pixel_key(name) for name in names)
+        frame = (self.image_size, self.image_size, 3)
+        parts: dict[str, spaces.Space] = {key: spaces.Box(0, 255, frame, np.uint8) for key in self._pixel_keys}
         if proprio_dim:
             parts["proprio"] = spaces.Box(-np.inf, np.inf, (proprio_dim,), np.float32)
-        self.observation_space = spaces.Dict(parts)
+        # In the order given (a plain Dict sorts its keys); the single-camera space stays as it always was.
+        self.observation_space = spaces.Dict(parts) if requested is None else spaces.Dict(parts, sort_keys=False)
         self.action_space = action_space
+
+    @property
+    def pixel_keys(self) -> dict[str, str]:
+        """Observed camera -> the observation key of its frames, in observation order: ``{camera: "pixels"}`` for
+        one camera (``camera=`` or the default), ``{c: "pixels/<c>"}`` for each of ``cameras=[...]``."""
+        return dict(zip(self.camera_names, self._pixel_keys, strict=True))
 
     def make_camera(self, camera: str | None = None, size: int | None = None) -> Camera:
         """A new renderer of this env's simulator from any of its cameras, at any size.
@@ -283,13 +369,16 @@ class PixelTaskEnv(gym.Env, abc.ABC):
 
     # -- gymnasium API -------------------------------------------------------------------------
     def _observation(self) -> dict[str, np.ndarray]:
-        assert self._camera is not None
+        assert self._cameras, "_setup was not called"
         self._refresh_derived()
-        if self.render_pixels:
-            self._frame = self._camera.render(self._sim_model_data()[1])
-        else:
-            self._frame = np.zeros((self.image_size, self.image_size, 3), np.uint8)
-        obs = {"pixels": self._frame}
+        data = self._sim_model_data()[1]
+        obs: dict[str, np.ndarray] = {}
+        for key, camera in zip(self._pixel_keys, self._cameras, strict=True):
+            if self.render_pixels:
+                obs[key] = camera.render(data)
+            else:
+                obs[key] = np.zeros((self.image_size, self.image_size, 3), np.uint8)
+        self._frame = obs[self._pixel_keys[0]]
         if "proprio" in self.observation_space.spaces:
             obs["proprio"] = np.asarray(self._sim_proprio(), dtype=np.float32)
         return obs
@@ -321,8 +410,8 @@ class PixelTaskEnv(gym.Env, abc.ABC):
         return self._frame
 
     def close(self) -> None:
-        if self._camera is not None:
-            self._camera.close()
+        for camera in self._cameras:
+            camera.close()
         super().close()
 
 

@@ -24,6 +24,7 @@ e.g. ``SparkGym/DMC-ball_in_cup-catch-v0``), the paper's five among them.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -110,11 +111,13 @@ class DMCPixelEnv(PixelTaskEnv):
         domain: a dm_control suite domain, e.g. ``"walker"`` (see ``TASKS``).
         task: a task of that domain, e.g. ``"stand"``.
         image_size, render_quality, render_mode: see :class:`PixelTaskEnv`.
-        camera: a camera name of the domain's model (``camera_names``); ``None`` picks camera id 0.
+        camera: a camera name of the domain's model (``valid_cameras``); ``None`` picks camera id 0.
+        cameras: several of them, observed together (see :class:`PixelTaskEnv`); not with ``camera``.
 
     Attributes:
-        camera_names: tuple[str, ...], the valid ``camera`` values; entry ``i`` is camera id ``i``.
-        camera_id: int, the id of the camera rendered.
+        valid_cameras: tuple[str, ...], the valid ``camera`` values; entry ``i`` is camera id ``i``.
+        camera_names: tuple[str, ...], the observed cameras (see :class:`PixelTaskEnv`).
+        camera_id: int, the id of the camera ``render()`` shows (the first observed one).
         state_keys: tuple[str, ...], dm_control's observation keys in the order ``info["state"]`` uses.
         state_slices: dict[str, slice], where each key lies in ``info["state"]``.
         control_timestep: float, seconds per control step.
@@ -135,10 +138,12 @@ class DMCPixelEnv(PixelTaskEnv):
         *,
         image_size: int = 224,
         camera: str | None = None,
+        cameras: Sequence[str] | None = None,
         render_quality: str = "fast",
         render_mode: str | None = "rgb_array",
     ) -> None:
-        super().__init__(image_size=image_size, camera=camera, render_quality=render_quality, render_mode=render_mode)
+        super().__init__(image_size=image_size, camera=camera, cameras=cameras, render_quality=render_quality,
+                         render_mode=render_mode)  # fmt: skip
         self._check_task(domain, task)
         require("dm_control", "dmc")
         from dm_control import suite
@@ -164,7 +169,6 @@ class DMCPixelEnv(PixelTaskEnv):
                 )
             if camera is not None and camera not in names:
                 raise unknown_name(f"{domain} camera", camera, names, "camera")
-            self.camera_names = tuple(names)
             self.control_timestep = float(self.dmc.control_timestep())
             # Instance-level: the frame rate differs by domain (walker 40 Hz, cheetah 100 Hz).
             self.metadata = {**self.metadata, "render_fps": round(1.0 / self.control_timestep)}

@@ -64,6 +64,7 @@ R3M's evaluation protocol (robohive ``v0.0.5``, the release R3M's evaluation pin
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -190,8 +191,8 @@ class KitchenPixelEnv(PixelTaskEnv):
 
     Args:
         task: one of ``TASKS``, e.g. ``"micro-open"``.
-        image_size, camera, render_quality, render_mode: see :class:`PixelTaskEnv`; ``camera`` is one of
-            ``CAMERAS`` (default ``"left_cap2"``).
+        image_size, camera, cameras, render_quality, render_mode: see :class:`PixelTaskEnv`; cameras are
+            ``CAMERAS`` (default ``"left_cap2"``; R3M's two views: ``cameras=["left_cap2", "right_cap2"]``).
         joint_noise: R3M's reset noise, a fraction of each robot joint's range: each of the 9 robot joints
             starts ``joint_noise x (U - 0.5) x range`` from FrankaKitchen-v1's start (>= 0; default 0.05).
         desk_noise: half-width, m, of the uniform offset of the whole kitchen at reset (>= 0; R3M's is
@@ -219,13 +220,15 @@ class KitchenPixelEnv(PixelTaskEnv):
         *,
         image_size: int = 224,
         camera: str | None = None,
+        cameras: Sequence[str] | None = None,
         render_quality: str = "fast",
         render_mode: str | None = "rgb_array",
         joint_noise: float = JOINT_NOISE,
         desk_noise: float = DESK_NOISE,
         velocity_range: float = VELOCITY_RANGE,
     ) -> None:
-        super().__init__(image_size=image_size, camera=camera, render_quality=render_quality, render_mode=render_mode)
+        super().__init__(image_size=image_size, camera=camera, cameras=cameras, render_quality=render_quality,
+                         render_mode=render_mode)  # fmt: skip
         self.task = _check_task(task)
         if camera is not None and camera not in CAMERAS:
             raise unknown_name("Kitchen camera", str(camera), CAMERAS, "camera")

@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -71,7 +72,8 @@ class MetaworldPixelEnv(PixelTaskEnv):
 
     Args:
         task: a v3 task name without the version, e.g. ``"assembly"`` (see ``TASKS``).
-        image_size, camera, render_quality, render_mode: see :class:`PixelTaskEnv`.
+        image_size, camera, cameras, render_quality, render_mode: see :class:`PixelTaskEnv`; cameras are
+            ``CAMERAS`` (default ``"top_cap2"``).
 
     Example:
         >>> env = gym.make("SparkGym/Metaworld-assembly-v0")
@@ -88,10 +90,12 @@ class MetaworldPixelEnv(PixelTaskEnv):
         *,
         image_size: int = 224,
         camera: str | None = None,
+        cameras: Sequence[str] | None = None,
         render_quality: str = "fast",
         render_mode: str | None = "rgb_array",
     ) -> None:
-        super().__init__(image_size=image_size, camera=camera, render_quality=render_quality, render_mode=render_mode)
+        super().__init__(image_size=image_size, camera=camera, cameras=cameras, render_quality=render_quality,
+                         render_mode=render_mode)  # fmt: skip
         if task not in TASKS:
             hint = task.removesuffix("-v3").removesuffix("-v2")
             if hint in TASKS:

@@ -82,7 +82,8 @@ def make_vector_env(
         render_pixels: ``False`` switches every sub-env's renderer off (``PixelTaskEnv.render_pixels``: an all-zero
             frame), for callers that read the simulator's state only.
         wrappers: applied to each sub-env (in its own process when async); picklable when async.
-        **env_kwargs: ``gym.make`` keyword arguments of each sub-env (``image_size``, ``camera``, ...).
+        **env_kwargs: ``gym.make`` keyword arguments of each sub-env (``image_size``, ``camera`` or ``cameras``,
+            ...); with ``cameras=[...]`` the batch has one uint8 (num_envs, S, S, 3) entry ``pixels/<camera>`` each.
 
     Raises:
         ValueError: an unknown ``vectorization``, ``num_envs`` < 1 or a bad ``workers``.

@@ -6,7 +6,8 @@ Two ways to put an encoder in front of an SB3 policy, following SB3's own advice
   observations into features with one batched forward per step, so ``PPO("MlpPolicy", env)`` and
   ``SAC("MlpPolicy", env)`` train on float32 features. :func:`make_sb3_env` builds one.
 - :class:`SparkFeaturesExtractor` (fine-tuning): a ``BaseFeaturesExtractor`` that runs the encoder
-  inside the policy on image observations, frozen or trainable.
+  inside the policy on image observations, frozen or trainable; :class:`TokenNeckExtractor` trains a neck over
+  the token features a frozen wrapper gives.
 
 Example:
     >>> from stable_baselines3 import PPO
@@ -22,7 +23,7 @@ from spark_gym.errors import require
 require("stable_baselines3", "sb3")
 
 from .env import make_sb3_env  # noqa: E402
-from .extractor import SparkFeaturesExtractor  # noqa: E402
+from .extractor import SparkFeaturesExtractor, TokenNeckExtractor  # noqa: E402
 from .vec_env import SparkVecEnvWrapper  # noqa: E402
 
-__all__ = ["SparkFeaturesExtractor", "SparkVecEnvWrapper", "make_sb3_env"]
+__all__ = ["SparkFeaturesExtractor", "SparkVecEnvWrapper", "TokenNeckExtractor", "make_sb3_env"]

@@ -34,10 +34,12 @@ def make_sb3_env(
     seed: int | None = None,
     frame_stack: int = 1,
     fusion: str = "concat",
-    pixel_key: str | None = None,
+    pixel_key: str | list[str] | None = None,
     proprio_key: str | None = AUTO,
     device: str | None = None,
     dtype: str = "float32",
+    features: str = "cls",
+    camera_fusion: str = "concat",
     monitor_dir: str | None = None,
     monitor_kwargs: dict[str, Any] | None = None,
     **env_kwargs: Any,
@@ -55,11 +57,12 @@ def make_sb3_env(
         vec_env: ``"dummy"`` (all envs in this process; SB3's default and on few cores usually the
             fastest) or ``"subproc"`` (one spawned process per env).
         seed: sub-env ``i`` is seeded with ``seed + i`` at the first reset (``None``: unseeded).
-        frame_stack, fusion, pixel_key, proprio_key, device, dtype: see :class:`SparkVecEnvWrapper`.
+        frame_stack, fusion, pixel_key, proprio_key, device, dtype, features, camera_fusion: see
+            :class:`SparkVecEnvWrapper`.
         monitor_dir: folder for the ``Monitor`` CSV logs (``None``: none written).
         monitor_kwargs: passed to each ``Monitor``, e.g. ``dict(info_keywords=("success",))`` to log
             Meta-World's last-step success with each episode.
-        **env_kwargs: passed to ``gym.make`` (``image_size``, ``camera``, ``max_episode_steps``, ...).
+        **env_kwargs: passed to ``gym.make`` (``image_size``, ``camera`` or ``cameras``, ``max_episode_steps``, ...).
 
     Returns:
         The wrapped VecEnv: float32 observations (n_envs, frame_stack * D [+ P]).
@@ -83,7 +86,7 @@ def make_sb3_env(
     if vec_env not in VEC_ENVS:
         raise ValueError(f"make_sb3_env: vec_env={vec_env!r} is unknown; use 'dummy' or 'subproc'")
     # Fail on bad options before any worker process starts.
-    check_options(encoder, frame_stack, fusion, "flat", "make_sb3_env")
+    check_options(encoder, frame_stack, fusion, "flat", "make_sb3_env", features=features, camera_fusion=camera_fusion)
     venv = make_vec_env(
         functools.partial(_make_env, env_id),
         n_envs=n_envs,
@@ -104,6 +107,8 @@ def make_sb3_env(
             fusion=fusion,
             device=device,
             dtype=dtype,
+            features=features,
+            camera_fusion=camera_fusion,
         )
     except BaseException:
         # Never leave worker processes (or EGL contexts) behind a failed construction.

@@ -1,4 +1,5 @@
-"""``SparkFeaturesExtractor``: the encoder inside an SB3 policy, frozen or fine-tuned."""
+"""``SparkFeaturesExtractor``: the encoder inside an SB3 policy, frozen or fine-tuned, on one camera or several, with
+CLS, pooled or token features (a neck over tokens)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-from spark_gym.wrappers import AUTO, resolve_layout
+from spark_gym.necks import resolve_neck
+from spark_gym.wrappers import AUTO, FeatureKind, resolve_layout
 
 from .vec_env import require_image_space
 
@@ -21,7 +23,8 @@ _EXTRACTOR_HINT = (
 
 
 class SparkFeaturesExtractor(BaseFeaturesExtractor):
-    """Encode image observations with a SPARK encoder inside the policy: ``features_dim = D (+ P)``.
+    """Encode image observations with a SPARK encoder inside the policy: ``features_dim = C * F (+ P)``, or a neck's
+    output for token features.
 
     SB3's rule of thumb applies: a frozen encoder is cheaper in :class:`SparkVecEnvWrapper` (encoded once
     per env step, not once per gradient step and network); use this extractor to fine-tune
@@ -33,9 +36,10 @@ class SparkFeaturesExtractor(BaseFeaturesExtractor):
     ``normalize_images`` to the policy's value: with False it divides by 255 itself. Float image spaces
     (already in [0, 1]) pass through unscaled either way. Channels-last inputs are transposed here.
 
-    Observations: an image Box, or a Dict whose ``pixel_key`` holds the image; then the ``proprio_key``
-    vector (if any) is appended after the CLS feature and any other key is ignored. One frame is encoded
-    per observation (channel-stacked frames are not supported).
+    Observations: an image Box, or a Dict whose ``pixel_key`` holds the image (or several keys: every camera is
+    encoded in one forward and their features concatenated or averaged); then the ``proprio_key`` vector (if any)
+    is appended and any other key is ignored. One frame is encoded per camera and observation (channel-stacked
+    frames are not supported).
 
     Each extractor loads its own copy of the encoder (SAC builds one for the actor, the critic and its
     target, and they must not share weights). The model zip stores the weights; loading it rebuilds the
@@ -48,10 +52,16 @@ class SparkFeaturesExtractor(BaseFeaturesExtractor):
             its directory).
         trainable: fine-tune the encoder (train mode with the policy, gradients on). False: it runs under
             ``torch.no_grad`` and stays in eval mode, its weights never change.
-        pixel_key: Dict key of the image; default ``pixels``/``image``/``rgb`` or the only image key.
+        pixel_key: Dict key of the image or a list of keys (cameras); default ``pixels``/``image``/``rgb``, the
+            only image key, or every ``pixels/<camera>`` key.
         proprio_key: Dict key of a 1-D vector to append; ``"auto"`` uses ``proprio`` when present.
         normalize_images: the policy's ``normalize_images`` (SB3 default True); see above.
         dtype: ``"float32"`` or ``"bfloat16"`` (autocast) for the encoder's forward.
+        features: ``"cls"``, ``"mean"``, ``"cls+mean"`` or ``"tokens:KxK"`` (see ``spark_gym.wrappers.FeatureKind``).
+        camera_fusion: ``"concat"`` or ``"mean"`` over the cameras.
+        neck: over token features: ``"auto"`` (a conv neck for tokens, none otherwise), ``"none"``, ``"conv"`` or
+            ``"attention"`` (:mod:`spark_gym.necks`); trained with the policy.
+        neck_kwargs: the neck's options (``flat_size``, ``norm``; ``heads``).
 
     Example:
         >>> from stable_baselines3 import SAC
@@ -72,9 +82,14 @@ class SparkFeaturesExtractor(BaseFeaturesExtractor):
         proprio_key: str | None = AUTO,
         normalize_images: bool = True,
         dtype: str = "float32",
+        features: str = "cls",
+        camera_fusion: str = "concat",
+        neck: str = "auto",
+        neck_kwargs: dict | None = None,
     ) -> None:
         from spark_gym.encoders import load_encoder
         from spark_gym.encoders.encoder import parse_dtype
+        from spark_gym.necks import build_neck
 
         owner = type(self).__name__
         if not isinstance(encoder, (str, os.PathLike)):
@@ -96,15 +111,33 @@ class SparkFeaturesExtractor(BaseFeaturesExtractor):
             allow_render=False,
         )
         compute = parse_dtype(dtype)
+        kind = FeatureKind.parse(features, owner)
+        if camera_fusion not in ("concat", "mean"):
+            raise ValueError(f"{owner}: camera_fusion={camera_fusion!r} is unknown; use 'concat' or 'mean'")
+        neck = resolve_neck(neck, kind.spec, owner)
         model = load_encoder(encoder)
+        kind.check_encoder(model, owner)
         proprio_dim = 0 if layout.proprio_space is None else int(layout.proprio_space.shape[0])
-        super().__init__(observation_space, features_dim=model.embed_dim + proprio_dim)
+        views = layout.num_cameras if camera_fusion == "concat" else 1
+        # The neck sees the cameras' token grids only; the proprio is appended after it.
+        neck_layout = {"kind": kind.spec, "dim": model.embed_dim, "views": views, "proprio_dim": 0}
+        head = build_neck(neck, neck_layout, **dict(neck_kwargs or {}))
+        width = views * kind.dim(model.embed_dim) if head is None else head.output_dim
+        super().__init__(observation_space, features_dim=width + proprio_dim)
+        self.neck = head
+        self.kind = kind
+        self.camera_fusion = camera_fusion
         self.encoder = model
         self.encoder_spec = os.fspath(encoder)
         self.layout = layout
         self.trainable = trainable
         self.dtype = compute
         pixel_space = observation_space[layout.pixel_key] if layout.source == "dict" else observation_space
+        if layout.source == "dict" and len({observation_space[k].shape for k in layout.pixel_keys}) > 1:
+            raise ValueError(
+                f"{owner}: the cameras {list(layout.pixel_keys)} have frames of different shapes; one batched forward "
+                "needs one size: render every camera at the same image_size"
+            )
         # SB3 divides uint8 images by 255 only when the policy normalises; float image spaces lie in [0, 1].
         self._divide = pixel_space.dtype == np.uint8 and not normalize_images
         self.encoder.requires_grad_(trainable)
@@ -118,13 +151,15 @@ class SparkFeaturesExtractor(BaseFeaturesExtractor):
         return self
 
     def forward(self, observations: torch.Tensor | dict[str, torch.Tensor]) -> torch.Tensor:
-        """Images -> float32 (B, D [+ P]).
+        """Images -> float32 (B, ``features_dim``).
 
         Args:
             observations: float (B, 3, H, W) or (B, H, W, 3) images (in [0, 1], or [0, 255] with
-                ``normalize_images=False``), or a dict of batches holding them.
+                ``normalize_images=False``), or a dict of batches holding them (one per camera).
         """
-        pixels = self.layout.pixels(observations)
+        views = self.layout.views(observations)
+        batch = views[0].shape[0]
+        pixels = torch.cat(views) if len(views) > 1 else views[0]  # every camera in one forward
         if not self.layout.channels_first:
             pixels = pixels.permute(0, 3, 1, 2)
         if self._divide:
@@ -132,13 +167,62 @@ class SparkFeaturesExtractor(BaseFeaturesExtractor):
         grad = contextlib.nullcontext() if self.trainable else torch.no_grad()
         try:
             with grad:
-                cls = self.encoder(pixels, dtype=self.dtype).cls.float()
+                encoded = self.kind.extract(self.encoder(pixels, dtype=self.dtype)).float()
         except ValueError as exc:
             raise ValueError(
                 f"{type(self).__name__}: {exc}. If the policy was built with normalize_images=False, pass "
                 "normalize_images=False in features_extractor_kwargs too"
             ) from exc
+        per_camera = encoded.reshape(len(views), batch, -1)
+        fused = per_camera.mean(0) if self.camera_fusion == "mean" else per_camera.transpose(0, 1).flatten(1)
+        if self.neck is not None:
+            fused = self.neck(fused)
         proprio = self.layout.proprio(observations)
         if proprio is None:
-            return cls
-        return torch.cat([cls, proprio.flatten(1).float()], dim=1)
+            return fused
+        return torch.cat([fused, proprio.flatten(1).float()], dim=1)
+
+
+class TokenNeckExtractor(BaseFeaturesExtractor):
+    """A trained neck over the token features :class:`SparkVecEnvWrapper` observes (``features="tokens:KxK"``), for
+    ``"MlpPolicy"``: the frozen encoder stays in the wrapper, only the neck and the policy train.
+
+    Args:
+        observation_space: the wrapper's flat Box, ``views x D x K x K + P`` wide.
+        layout: the wrapper's ``feature_layout.to_dict()`` (``{"kind", "dim", "views", "proprio_dim"}``).
+        neck: ``"conv"`` (default) or ``"attention"``.
+        neck_kwargs: the neck's options (``flat_size``, ``norm``; ``heads``).
+
+    Example:
+        >>> from stable_baselines3 import PPO
+        >>> from spark_gym.sb3 import make_sb3_env
+        >>> env = make_sb3_env("SparkGym/DMC-reacher-easy-v0", n_envs=2, encoder="vit-micro-random", image_size=32,
+        ...                    features="tokens:2x2")
+        >>> kwargs = dict(features_extractor_class=TokenNeckExtractor,
+        ...               features_extractor_kwargs=dict(layout=env.feature_layout.to_dict(), neck="conv"))
+        >>> _ = PPO("MlpPolicy", env, policy_kwargs=kwargs, n_steps=32, batch_size=32).learn(64)
+    """
+
+    def __init__(
+        self, observation_space: spaces.Box, layout: dict, neck: str = "conv", neck_kwargs: dict | None = None
+    ) -> None:
+        from spark_gym.necks import build_neck
+
+        owner = type(self).__name__
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise ValueError(f"{owner} reads a flat feature Box (SparkVecEnvWrapper's), got {observation_space}")
+        neck = resolve_neck(neck, str(layout.get("kind", "")), owner)
+        head = build_neck(neck, layout, **dict(neck_kwargs or {}))
+        if head is None:
+            raise ValueError(f"{owner}: neck='none' leaves nothing to do; use SB3's default extractor")
+        if head.input_dim != observation_space.shape[0]:
+            raise ValueError(
+                f"{owner}: the layout {layout} reads {head.input_dim} values, but observations have "
+                f"{observation_space.shape[0]}; pass the wrapper's own feature_layout.to_dict()"
+            )
+        super().__init__(observation_space, features_dim=head.output_dim)
+        self.neck = head
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        """float (B, views * D * K * K + P) -> float (B, ``features_dim``)."""
+        return self.neck(observations.float())

@@ -45,6 +45,13 @@ class StudyConfig:
     cameras: tuple[str, ...] | None = None
     """Cameras to train one policy on each, averaged per seed (R3M's Kitchen protocol), for every task; default:
     the preset's (``r3m-kitchen``: left_cap2 and right_cap2; the others: the env's camera)."""
+    camera_mode: Literal["average", "fuse"] = "average"
+    """With several cameras: ``average`` (one policy per camera, their results averaged per seed: R3M's report) or
+    ``fuse`` (one policy on every camera's features, concatenated)."""
+    features: tuple[str, ...] = ("cls",)
+    """The feature kinds BC and the probe run on, each a dimension of the tables (``cls``, ``mean``, ``cls+mean``,
+    ``tokens:KxK``; token features get the BC preset's conv neck). Rows of a kind other than ``cls`` are labelled
+    ``<condition> (<kind>)``, e.g. ``baseline (tokens:4x4)``."""
     render_quality: str = "fast"
     """How demos and evaluation envs render: ``fast`` (no shadows or reflections: 5-10x cheaper on a CPU) or
     ``full`` (the model's own lighting; the paper profile's). Features differ: vit-mini-sim's CLS of a fast and a
@@ -103,6 +110,14 @@ class StudyConfig:
         from spark_gym.envs.vector import EVAL_VECTORIZATIONS, check_vectorization
 
         check_cameras(self.cameras, "StudyConfig.cameras", "or None")
+        from spark_gym.wrappers import FeatureKind
+
+        if not self.features or len(set(self.features)) != len(self.features):
+            raise ValueError(f"StudyConfig.features={self.features!r}: give distinct feature kinds, e.g. ('cls',)")
+        for kind in self.features:
+            FeatureKind.parse(kind, "StudyConfig.features")
+        if self.camera_mode not in ("average", "fuse"):
+            raise ValueError(f"StudyConfig.camera_mode={self.camera_mode!r}: use 'average' or 'fuse'")
         check_vectorization(self.vectorization, "StudyConfig.vectorization", EVAL_VECTORIZATIONS)
         if self.render_quality not in RENDER_QUALITIES:
             raise ValueError(f"StudyConfig.render_quality={self.render_quality!r}: use one of {RENDER_QUALITIES}")
@@ -134,6 +149,9 @@ def protocol_for(cfg: StudyConfig, env_id: str, image_size: int) -> Any:
     overrides: dict[str, Any] = {"image_size": image_size}
     if not cfg.centre_crop:
         overrides["centre_crop"] = None
+    if cfg.cameras is not None:
+        overrides["cameras"] = tuple(cfg.cameras)
+    overrides["camera_mode"] = cfg.camera_mode
     for name in ("seeds", "demos", "eval_every", "eval_episodes", "horizon"):
         if getattr(cfg, name) is not None:
             overrides[name] = getattr(cfg, name)
@@ -149,3 +167,8 @@ def cameras_for(cfg: StudyConfig, protocol: Any) -> tuple[str | None, ...]:
     if cfg.cameras is not None:
         return tuple(cfg.cameras)
     return protocol.cameras or (protocol.camera,)
+
+
+def row_label(condition: str, kind: str) -> str:
+    """A table row's name: the condition, with the feature kind when it is not CLS (``baseline (tokens:4x4)``)."""
+    return condition if kind == "cls" else f"{condition} ({kind})"

@@ -12,7 +12,7 @@ import json
 from dataclasses import asdict
 from typing import Any
 
-from .config import StudyConfig, cameras_for, protocol_for
+from .config import StudyConfig, cameras_for, protocol_for, row_label
 from .launch import LaunchConfig, Resources, Task
 from .steps import task_file
 from .tables import BASELINE
@@ -26,12 +26,17 @@ def post_key(condition: str) -> str:
     return f"post/{condition}"
 
 
-def bc_key(condition: str, env_id: str, seed: int) -> str:
-    return f"bc/{condition}/{task_file(env_id)}/seed-{seed}"
+def _kind_suffix(kind: str) -> str:
+    """A folder-safe name of a feature kind; empty for CLS, so CLS studies keep their keys."""
+    return "" if kind == "cls" else "+" + kind.replace(":", "-")
 
 
-def probe_key(condition: str, env_id: str) -> str:
-    return f"probe/{condition}/{task_file(env_id)}"
+def bc_key(condition: str, env_id: str, seed: int, kind: str = "cls") -> str:
+    return f"bc/{condition}{_kind_suffix(kind)}/{task_file(env_id)}/seed-{seed}"
+
+
+def probe_key(condition: str, env_id: str, kind: str = "cls") -> str:
+    return f"probe/{condition}{_kind_suffix(kind)}/{task_file(env_id)}"
 
 
 VIDEO_KEY = "video"
@@ -91,32 +96,39 @@ def study_tasks(cfg: StudyConfig, image_size: int) -> list[Task]:
     bc = Resources(cpus=launch.bc_cpus, gpus=launch.bc_gpus if cfg.device == "cuda" else 0.0)
     for condition in cfg.conditions:
         encoder_deps = () if condition == BASELINE else (post_key(condition),)
-        for env_id, protocol in protocols.items():
-            deps = (demos_key(env_id), *encoder_deps)
-            encoder = cfg.encoder if condition == BASELINE else None  # None: the post-training task's result
-            for seed in protocol.seeds:
-                spec = {
-                    "condition": condition,
-                    "task": env_id,
-                    "seed": seed,
-                    "encoder": encoder,
-                    "protocol": asdict(protocol.replace(seeds=(seed,))),
-                    "cameras": list(cameras_for(cfg, protocol)),
-                    "num_envs": cfg.num_envs,
-                    "device": cfg.device,
-                }
-                tasks.append(Task(root, bc_key(condition, env_id, seed), "bc", _json(spec), deps, bc))
-            if cfg.probe:
-                spec = {
-                    "condition": condition,
-                    "task": env_id,
-                    "encoder": encoder,
-                    "camera": cameras_for(cfg, protocol)[0],
-                    "render_size": protocol.render_size,
-                    "centre_crop": protocol.centre_crop,
-                    "device": cfg.device,
-                }
-                tasks.append(Task(root, probe_key(condition, env_id), "probe", _json(spec), deps, bc))
+        for kind in cfg.features:
+            for env_id, base in protocols.items():
+                protocol = base.replace(features=kind)
+                deps = (demos_key(env_id), *encoder_deps)
+                encoder = cfg.encoder if condition == BASELINE else None  # None: the post-training task's result
+                fused = protocol.camera_mode == "fuse" and len(cameras_for(cfg, protocol)) > 1
+                for seed in protocol.seeds:
+                    spec = {
+                        "condition": condition,
+                        "label": row_label(condition, kind),
+                        "task": env_id,
+                        "seed": seed,
+                        "encoder": encoder,
+                        "protocol": asdict(protocol.replace(seeds=(seed,))),
+                        # One fused policy sees every camera; otherwise one policy per camera.
+                        "cameras": [None] if fused else list(cameras_for(cfg, protocol)),
+                        "num_envs": cfg.num_envs,
+                        "device": cfg.device,
+                    }
+                    tasks.append(Task(root, bc_key(condition, env_id, seed, kind), "bc", _json(spec), deps, bc))
+                if cfg.probe:
+                    spec = {
+                        "condition": condition,
+                        "label": row_label(condition, kind),
+                        "task": env_id,
+                        "encoder": encoder,
+                        "camera": cameras_for(cfg, protocol)[0],
+                        "render_size": protocol.render_size,
+                        "centre_crop": protocol.centre_crop,
+                        "features": kind,
+                        "device": cfg.device,
+                    }
+                    tasks.append(Task(root, probe_key(condition, env_id, kind), "probe", _json(spec), deps, bc))
     return tasks
 
 

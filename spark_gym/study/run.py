@@ -11,6 +11,7 @@ the ridge probe of the features against the true state. Results: ``results.json`
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import platform
@@ -21,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import StudyConfig, cameras_for, protocol_for, suite_of
+from .config import StudyConfig, cameras_for, protocol_for, row_label, suite_of
 from .launch import Backend, GraphReport, LaunchConfig, LocalBackend, Task, run_graph
 from .plan import bc_key, demos_key, post_key, probe_key, study_tasks
 from .stats import record_intervals
@@ -155,20 +156,24 @@ def _assemble(cfg: StudyConfig, image_size: int, report: GraphReport, seconds: f
             timed(f"post_train_{condition}_s", post_key(condition), post)
     runs: list[dict[str, Any]] = []
     probe: list[dict[str, Any]] = []
-    for condition in cfg.conditions:
+    for condition, kind in itertools.product(cfg.conditions, cfg.features):
+        label = row_label(condition, kind)
         for task in cfg.tasks:
             protocol = protocol_for(cfg, task, image_size)
             cameras = cameras_for(cfg, protocol)
+            if protocol.camera_mode == "fuse" and len(cameras) > 1:
+                cameras = ("+".join(str(c) for c in cameras),)  # one fused policy: one result per seed
             for seed in protocol.seeds:
-                bc = result(bc_key(condition, task, seed))
+                key = bc_key(condition, task, seed, kind)
+                bc = result(key)
                 if bc is None:
                     continue
-                timed(f"bc_{condition}_{task_file(task)}_s", bc_key(condition, task, seed), bc)
+                timed(f"bc_{label}_{task_file(task)}_s", key, bc)
                 for row in camera_average(bc["results"], cameras):
-                    runs.append({"suite": suite_of(task), "env_id": task, "condition": condition, **row,
+                    runs.append({"suite": suite_of(task), "env_id": task, "condition": label, **row,
                                  "metric": bc["results"][0]["metric"]})  # fmt: skip
-            if cfg.probe and (res := result(probe_key(condition, task))) is not None:
-                probe.append(res["probe"])
+            if cfg.probe and (res := result(probe_key(condition, task, kind))) is not None:
+                probe.append({**res["probe"], "condition": label})
     record = {
         "meta": {
             "config": asdict(cfg),

@@ -57,7 +57,7 @@ def ensure_demos(
         collect_demos(env_id, episodes=episodes, out=path, seed=seed, noise=noise, image_size=image_size,
                       camera=camera, render_quality=render_quality, workers=workers, progress=progress)  # fmt: skip
     with DemoFile(path) as demos:
-        view = (camera or demos.meta.env_kwargs.get("camera"), image_size)
+        view = (camera or demos.meta.camera, image_size)
         stored = view in demos.views
     if not stored:
         render_demos(path, camera=view[0], size=image_size, workers=workers, progress=progress)
@@ -74,7 +74,7 @@ def write_clips(demo_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
     folder.mkdir(parents=True, exist_ok=True)
     for demo_path in demo_paths:
         with DemoFile(demo_path) as demos:
-            view = (camera or demos.meta.env_kwargs.get("camera"), image_size)
+            view = (camera or demos.meta.camera, image_size)
             if view not in demos.views:
                 raise ValueError(f"{str(demo_path)!r} stores no frames for view {view}; render them first")
             name = task_file(demos.meta.env_id)

@@ -154,15 +154,13 @@ def _bc(cfg: StudyConfig, task: Task, *, workers: int | None, progress: bool) ->
     from spark_gym.bc import run_bc
     from spark_gym.encoders import load_encoder
 
-    from .steps import task_file
-
     spec = task.spec
     demos = read_result(cfg.out_dir, demos_key(spec["task"]))["path"]
     encoder_spec = _encoder_spec(cfg, task)
     encoder = load_encoder(encoder_spec, device=spec["device"])
     protocol = _protocol(spec["protocol"])
     cameras = spec["cameras"]
-    folder = Path(cfg.out_dir) / "bc" / spec["condition"] / task_file(spec["task"]) / f"seed-{spec['seed']}"
+    folder = Path(cfg.out_dir) / task.key  # bc/<condition>[+<kind>]/<task>/seed-<s>: one folder per feature kind
     results = []
     for camera in cameras:
         run = protocol if camera is None else replace(protocol, camera=camera)
@@ -184,7 +182,7 @@ def _probe(cfg: StudyConfig, task: Task, *, workers: int | None, progress: bool)
     # The encoder BC evaluated, on the frames BC trained on.
     viewer = encoder if spec["centre_crop"] is None else encoder.with_centre_crop(spec["centre_crop"])
     (res,) = probe_demos(demos, [viewer], camera=spec["camera"], image_size=spec["render_size"],
-                         cache_dir=Path(cfg.out_dir) / "cache")  # fmt: skip
+                         cache_dir=Path(cfg.out_dir) / "cache", features=spec.get("features", "cls"))  # fmt: skip
     return {"probe": {"condition": spec["condition"], **res.to_dict(), "encoder": encoder_spec}}
 
 

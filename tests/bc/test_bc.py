@@ -4,7 +4,6 @@ the feature cache against fresh encodings and its reuse, a tiny end-to-end run, 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,24 +15,13 @@ from spark_gym.bc.policy import BCPolicy
 from spark_gym.encoders import load_encoder
 from spark_gym.wrappers.pipeline import fused_history
 
-ENV = "SparkGym/Metaworld-reach-v0"
+from .conftest import ENV, tiny_protocol
+
 pytestmark = pytest.mark.sim
 
 
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory) -> Path:
-    from spark_gym.demos.collect import collect_demos
-
-    folder = tmp_path_factory.mktemp("demos")
-    # Live frames stored, so the tests encode them instead of re-rendering 1000 frames each time.
-    return collect_demos(ENV, episodes=2, out=folder, noise=0.1, image_size=32, workers=1, pixels=True)
-
-
 def tiny(**overrides) -> BCProtocol:
-    values = dict(demos=2, image_size=32, centre_crop=None, epochs=2, eval_every=1, eval_episodes=2, seeds=(1,),
-                  horizon=12, hidden=(32, 32), batch_size=64)  # fmt: skip
-    values.update(overrides)
-    return preset("cortexbench-metaworld").replace(**values)
+    return tiny_protocol(**overrides)
 
 
 def test_presets_hold_the_published_settings():

@@ -155,6 +155,17 @@ def test_eval_speed(tmp_path):
     assert row["sync_step_ms"] > 0 and row["async_build_s"] > 0 and out.with_suffix(".md").read_text().count("|") > 20
 
 
+def test_camera_batching(tmp_path):
+    out = tmp_path / "c.json"
+    run("camera_batching.py", "--env-id", "SparkGym/Metaworld-reach-v0", "--cameras", "top_cap2", "corner3",
+        "--encoder", "vit-micro-random", "--image-size", "32", "--num-envs", "2", "--rounds", "2", "--dtypes",
+        "float32", "--out", str(out))  # fmt: skip
+    rows = json.loads(out.read_text())["results"]
+    assert [(r["features"], r["frames"]) for r in rows] == [("cls", 4), ("tokens:2x2", 4)]
+    assert all(r["batched_ms"] > 0 and r["speedup_vs_per_frame"] > 0 for r in rows)
+    assert out.with_suffix(".md").read_text().count("|") > 20
+
+
 def test_gpu_wrapper_script_runs_on_a_cpu(tmp_path):
     out = tmp_path / "w.json"
     run(

@@ -43,14 +43,6 @@ def random_episode(env_id: str, seed: int, *, pixels: bool = True, actions: np.n
     return episode
 
 
-@pytest.fixture
-def opened():
-    envs: list = []
-    yield envs
-    for env in envs:
-        env.close()
-
-
 @pytest.mark.parametrize(("env_id", "camera", "other"), CASES)
 def test_rerendered_frames_equal_the_live_ones(env_id, camera, other, opened):
     live = random_episode(env_id, seed=3, image_size=40)

@@ -222,7 +222,7 @@ def test_spaces_and_observations(make) -> None:
 
 def test_camera_choice_renders_that_camera(make) -> None:
     side, back = make("walker", "stand"), make("walker", "stand", camera="back")
-    assert side.camera_names == ("side", "back")
+    assert side.valid_cameras == ("side", "back") and side.camera_names == ("side",)
     assert back.camera_name == "back" and back.camera_id == 1
     assert not np.array_equal(side.reset(seed=0)[0]["pixels"], back.reset(seed=0)[0]["pixels"])
 

@@ -16,14 +16,6 @@ from spark_gym.envs.metaworld import CAMERAS, FLIPPED_CAMERAS, PAPER_TASKS, TASK
 pytestmark = pytest.mark.sim
 
 
-@pytest.fixture
-def opened():
-    envs: list = []
-    yield envs
-    for env in envs:
-        env.close()
-
-
 def test_tasks_are_every_v3_task():
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 

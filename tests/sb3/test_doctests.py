@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 EXAMPLES = [("spark_gym.sb3.env", "make_sb3_env"), ("spark_gym.sb3.vec_env", "SparkVecEnvWrapper"),
-            ("spark_gym.sb3.extractor", "SparkFeaturesExtractor")]  # fmt: skip
+            ("spark_gym.sb3.extractor", "SparkFeaturesExtractor"),
+            ("spark_gym.sb3.extractor", "TokenNeckExtractor")]  # fmt: skip
 
 
 @pytest.mark.sim

@@ -187,6 +187,26 @@ def test_several_cameras_train_one_policy_each_and_average_per_seed(tmp_path):
         assert run["curve"][0]["success_last"] == pytest.approx(sum(first) / 2) and run["curve"][0]["epoch"] == 1
 
 
+def test_feature_kinds_are_a_dimension_and_cameras_can_be_fused(tmp_path):
+    cfg = replace(tiny(tmp_path), conditions=("baseline",), features=("cls", "tokens:2x2"), camera_mode="fuse",
+                  cameras=("top_cap2", "corner3"))  # fmt: skip
+    record = run_study(cfg)
+    assert sorted(r["condition"] for r in record["runs"]) == ["baseline", "baseline (tokens:2x2)"]
+    assert all("cameras" not in r for r in record["runs"])  # one fused policy per seed, not a per-camera average
+    assert sorted(p["condition"] for p in record["probe"]) == ["baseline", "baseline (tokens:2x2)"]
+    assert {p["extra"]["features"] for p in record["probe"]} == {"cls", "tokens:2x2"}
+    tokens = tmp_path / "bc" / "baseline+tokens-2x2"
+    (saved,) = tokens.glob("*/seed-1/results.json")
+    result = json.loads(saved.read_text())
+    assert result["protocol"]["features"] == "tokens:2x2" and result["protocol"]["camera_mode"] == "fuse"
+    assert result["features"]["layout"]["views"] == 3 * 2  # 3 frames x 2 cameras
+    assert "baseline (tokens:2x2)" in (tmp_path / "tables.md").read_text()
+    with pytest.raises(ValueError, match=r"StudyConfig.features: features='patches' is unknown"):
+        run_study(replace(cfg, features=("patches",), out_dir=str(tmp_path / "bad")))
+    with pytest.raises(ValueError, match=r"StudyConfig.features=\('cls', 'cls'\): give distinct feature kinds"):
+        run_study(replace(cfg, features=("cls", "cls"), out_dir=str(tmp_path / "bad")))
+
+
 def test_the_r3m_preset_averages_its_two_cameras():
     from spark_gym.bc import preset
     from spark_gym.envs.kitchen import PROTOCOL_CAMERAS
