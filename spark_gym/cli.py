@@ -101,9 +101,10 @@ def probe(
     camera: str | None = None,
     size: int | None = None,
     holdout: float = 0.2,
+    features: str = "cls",
     out: str | None = None,
 ) -> None:
-    """Ridge R^2 from CLS features to the true state on held-out demo episodes, per encoder.
+    """Ridge R^2 from encoder features (CLS by default) to the true state on held-out demo episodes, per encoder.
 
     Args:
         demos: demo files (``spark-gym demos collect``).
@@ -112,6 +113,7 @@ def probe(
         camera: view (default: each file's camera).
         size: frame side, pixels (default: each file's image size).
         holdout: share of each file's episodes held out for scoring.
+        features: the feature kind probed: ``cls``, ``mean``, ``cls+mean`` or ``tokens:KxK``.
         out: also write the results as JSON here.
     """
     import json
@@ -120,7 +122,8 @@ def probe(
 
     results = []
     for file in demos:
-        results += probe_demos(file, list(encoders), camera=camera, image_size=size, holdout=holdout)
+        results += probe_demos(file, list(encoders), camera=camera, image_size=size, holdout=holdout,
+                               features=features)  # fmt: skip
     print_probe_table(results)
     if out:
         Path(out).parent.mkdir(parents=True, exist_ok=True)

@@ -122,6 +122,11 @@ class BCProtocol:
                 f"BCProtocol.camera_mode={self.camera_mode!r} is unknown; use 'average' (one policy per camera, R3M's "
                 "report) or 'fuse' (one policy on all cameras)"
             )
+        if self.camera_mode == "fuse" and (self.cameras is None or len(self.cameras) < 2):
+            raise ValueError(
+                f"BCProtocol.camera_mode='fuse' fuses several cameras, but cameras={self.cameras!r}; give two or more "
+                "(e.g. cameras=('left_cap2', 'right_cap2')), or use camera= for one"
+            )
         if self.cache_storage not in ("float32", "float16"):
             raise ValueError(f"BCProtocol.cache_storage={self.cache_storage!r} is unknown; use 'float32' or 'float16'")
         if self.camera_fusion not in ("concat", "mean"):

@@ -115,7 +115,7 @@ def export_minari(
         names = meta.cameras  # a multi-camera collection: all of its cameras
     if names is None and view is None and size is not None:
         check_size("export_minari", "size", size)
-        view = (meta.env_kwargs["camera"], int(size))
+        view = (_file_camera(meta), int(size))
     if names is not None:
         if size is None:
             size = int(meta.env_kwargs["image_size"])
@@ -127,7 +127,7 @@ def export_minari(
         recorded: dict[str, Any] = {"view": [names[0], size], "cameras": list(names)}
     else:
         if view is None:
-            default = (meta.env_kwargs["camera"], int(meta.env_kwargs["image_size"]))
+            default = (_file_camera(meta), int(meta.env_kwargs["image_size"]))
             view = stored[0] if len(stored) == 1 else default
         view = (str(view[0]), int(view[1]))
         views = [view]
@@ -339,3 +339,13 @@ def _episode(raw: Any, extra: dict[str, Any], view: View) -> Episode:
         score=float(extra["spark_gym_score"]) if "spark_gym_score" in extra else None,
         pixels=pixels,
     )
+
+
+def _file_camera(meta: Any) -> str:
+    """The demo file's camera, or ``ValueError`` naming the fix when it records none (an imported file)."""
+    if meta.camera is None:
+        raise ValueError(
+            f"the demo file of {meta.env_id!r} records no camera (imported frames); pass view=(camera, size) with the "
+            "camera its frames are stored under"
+        )
+    return meta.camera

@@ -223,9 +223,8 @@ def render_demos(
                 if name not in probe.valid_cameras:
                     raise unknown_name(f"{probe.suite} camera", name, list(probe.valid_cameras), f"cameras[{i}]")
         else:
-            probe.make_camera(camera, size)  # validates the camera and size before any work
             names = tuple(probe.camera_names) if camera is None else (camera,)
-        probe.make_camera(names[0], size)  # the size
+        probe.make_camera(names[0], size).close()  # validates the camera and size before any work
         size = probe.image_size if size is None else int(size)
         quality = probe.render_quality
     finally:

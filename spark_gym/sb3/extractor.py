@@ -23,8 +23,8 @@ _EXTRACTOR_HINT = (
 
 
 class SparkFeaturesExtractor(BaseFeaturesExtractor):
-    """Encode image observations with a SPARK encoder inside the policy: ``features_dim = C * F (+ P)``, or a neck's
-    output for token features.
+    """Encode image observations with a SPARK encoder inside the policy: ``features_dim = C * F (+ P)`` (``F (+ P)``
+    under ``camera_fusion="mean"``), or a neck's output (+ P) for token features.
 
     SB3's rule of thumb applies: a frozen encoder is cheaper in :class:`SparkVecEnvWrapper` (encoded once
     per env step, not once per gradient step and network); use this extractor to fine-tune
@@ -78,7 +78,7 @@ class SparkFeaturesExtractor(BaseFeaturesExtractor):
         encoder: str | os.PathLike[str],
         *,
         trainable: bool = False,
-        pixel_key: str | None = None,
+        pixel_key: str | list[str] | None = None,
         proprio_key: str | None = AUTO,
         normalize_images: bool = True,
         dtype: str = "float32",
@@ -115,6 +115,11 @@ class SparkFeaturesExtractor(BaseFeaturesExtractor):
         if camera_fusion not in ("concat", "mean"):
             raise ValueError(f"{owner}: camera_fusion={camera_fusion!r} is unknown; use 'concat' or 'mean'")
         neck = resolve_neck(neck, kind.spec, owner)
+        if neck == "none" and neck_kwargs:
+            raise ValueError(
+                f"{owner}: neck_kwargs={neck_kwargs!r} but no neck runs (features={kind.spec!r}, neck 'none'); drop "
+                "neck_kwargs or use token features with neck='conv' / 'attention'"
+            )
         model = load_encoder(encoder)
         kind.check_encoder(model, owner)
         proprio_dim = 0 if layout.proprio_space is None else int(layout.proprio_space.shape[0])

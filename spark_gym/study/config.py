@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from .labels import BASELINE, row_label  # noqa: F401  (row_label: re-exported for the study modules)
 from .launch import LaunchConfig
 from .steps import PostTraining
-from .tables import BASELINE
 
 CONDITIONS = (BASELINE, "spark", "mae", "siammae")
 """``baseline``: the encoder as given, frozen; the others: post-trained with that objective, then frozen."""
@@ -112,10 +112,12 @@ class StudyConfig:
         check_cameras(self.cameras, "StudyConfig.cameras", "or None")
         from spark_gym.wrappers import FeatureKind
 
-        if not self.features or len(set(self.features)) != len(self.features):
+        if isinstance(self.features, str):
+            raise ValueError(f"StudyConfig.features={self.features!r}: give a tuple of feature kinds, e.g. ('cls',)")
+        kinds = tuple(FeatureKind.parse(kind, "StudyConfig.features").spec for kind in self.features)
+        if not kinds or len(set(kinds)) != len(kinds):
             raise ValueError(f"StudyConfig.features={self.features!r}: give distinct feature kinds, e.g. ('cls',)")
-        for kind in self.features:
-            FeatureKind.parse(kind, "StudyConfig.features")
+        self.features = kinds
         if self.camera_mode not in ("average", "fuse"):
             raise ValueError(f"StudyConfig.camera_mode={self.camera_mode!r}: use 'average' or 'fuse'")
         check_vectorization(self.vectorization, "StudyConfig.vectorization", EVAL_VECTORIZATIONS)
@@ -167,8 +169,3 @@ def cameras_for(cfg: StudyConfig, protocol: Any) -> tuple[str | None, ...]:
     if cfg.cameras is not None:
         return tuple(cfg.cameras)
     return protocol.cameras or (protocol.camera,)
-
-
-def row_label(condition: str, kind: str) -> str:
-    """A table row's name: the condition, with the feature kind when it is not CLS (``baseline (tokens:4x4)``)."""
-    return condition if kind == "cls" else f"{condition} ({kind})"

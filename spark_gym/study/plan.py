@@ -12,7 +12,7 @@ import json
 from dataclasses import asdict
 from typing import Any
 
-from .config import StudyConfig, cameras_for, protocol_for, row_label
+from .config import StudyConfig, cameras_for, protocol_for
 from .launch import LaunchConfig, Resources, Task
 from .steps import task_file
 from .tables import BASELINE
@@ -105,11 +105,10 @@ def study_tasks(cfg: StudyConfig, image_size: int) -> list[Task]:
                 for seed in protocol.seeds:
                     spec = {
                         "condition": condition,
-                        "label": row_label(condition, kind),
                         "task": env_id,
                         "seed": seed,
                         "encoder": encoder,
-                        "protocol": asdict(protocol.replace(seeds=(seed,))),
+                        "protocol": protocol_spec(protocol.replace(seeds=(seed,))),
                         # One fused policy sees every camera; otherwise one policy per camera.
                         "cameras": [None] if fused else list(cameras_for(cfg, protocol)),
                         "num_envs": cfg.num_envs,
@@ -119,17 +118,29 @@ def study_tasks(cfg: StudyConfig, image_size: int) -> list[Task]:
                 if cfg.probe:
                     spec = {
                         "condition": condition,
-                        "label": row_label(condition, kind),
                         "task": env_id,
                         "encoder": encoder,
                         "camera": cameras_for(cfg, protocol)[0],
                         "render_size": protocol.render_size,
                         "centre_crop": protocol.centre_crop,
-                        "features": kind,
                         "device": cfg.device,
                     }
+                    if kind != "cls":
+                        spec["features"] = kind
                     tasks.append(Task(root, probe_key(condition, env_id, kind), "probe", _json(spec), deps, bc))
     return tasks
+
+
+# BCProtocol fields added with feature kinds and camera fusion: left out of a task's spec at their defaults, so a
+# CLS study recorded before them still counts as finished (its specs compare equal).
+_LATER_FIELDS = {"camera_mode": "average", "camera_fusion": "concat", "features": "cls", "neck": "auto",
+                 "neck_flat_size": 2048, "cache_storage": "float32"}  # fmt: skip
+
+
+def protocol_spec(protocol: Any) -> dict[str, Any]:
+    """``asdict(protocol)`` without the later fields that hold their defaults (``_protocol`` restores them)."""
+    fields = asdict(protocol)
+    return {k: v for k, v in fields.items() if k not in _LATER_FIELDS or v != _LATER_FIELDS[k]}
 
 
 def _json(spec: dict[str, Any]) -> dict[str, Any]:

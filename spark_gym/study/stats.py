@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import require
+from .labels import BASELINE, baseline_of
 
 __all__ = ["CONFIDENCE", "interval_table", "record_intervals", "score_matrices", "suite_intervals"]
 
@@ -81,7 +82,9 @@ def suite_intervals(
             matrices, aggregate, reps=reps, confidence_interval_size=CONFIDENCE,
             random_state=np.random.RandomState(seed),
         )  # fmt: skip
-        pairs = {c: (m, matrices[baseline]) for c, m in matrices.items() if c != baseline and baseline in matrices}
+        # Each row against the baseline of its own feature kind (``spark (tokens:4x4)`` vs ``baseline (tokens:4x4)``).
+        bases = {c: baseline if baseline_of(c) == BASELINE else baseline_of(c) for c in matrices}
+        pairs = {c: (m, matrices[bases[c]]) for c, m in matrices.items() if c != bases[c] and bases[c] in matrices}
         improve, improve_ci = (
             library.get_interval_estimates(
                 pairs, metrics.probability_of_improvement, reps=reps, confidence_interval_size=CONFIDENCE,
@@ -119,7 +122,8 @@ def interval_table(intervals: dict[str, dict[str, Any]], suite: str, stat: str, 
     runs = next(iter(intervals.values()))["runs"] if intervals else 0
     lines = [
         f"**{suite}**: {stat} over training, IQM and mean over all {runs} (task, seed) runs with 95% stratified "
-        "bootstrap CIs; P(improve) = P(condition > baseline) on a random task",
+        "bootstrap CIs; P(improve) = P(condition > baseline) on a random task (a feature kind's rows against that "
+        "kind's baseline)",
         "",
         "| method | IQM | mean | P(improve over baseline) |",
         "|---|---|---|---|",

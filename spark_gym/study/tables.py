@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 
 from ..plotting import subplots
+from .labels import BASELINE, baseline_of, row_label  # noqa: F401  (BASELINE, row_label: used by callers)
 from .stats import interval_table
 
 STATS = ("best", "final")
-BASELINE = "baseline"
 
 
 def load_results(path: str | Path) -> dict[str, Any]:
@@ -88,12 +88,13 @@ def suite_table(runs: Sequence[dict[str, Any]], suite: str, stat: str = "best") 
                 values.append(math.nan)
         means[condition] = values
         lines.append(f"| {condition} | " + " | ".join(cells) + f" | {_fmt(_nanmean(values), metric)} |")
-        if condition != BASELINE and BASELINE in means:
-            gains = [v - b for v, b in zip(values, means[BASELINE], strict=True)]
+        base = baseline_of(condition)
+        if condition != base and base in means:
+            gains = [v - b for v, b in zip(values, means[base], strict=True)]
             lines.append(
                 f"| gain ({condition}) | "
                 + " | ".join(_signed(g, metric) for g in gains)
-                + f" | {_signed(_nanmean(values) - _nanmean(means[BASELINE]), metric)} |"
+                + f" | {_signed(_nanmean(values) - _nanmean(means[base]), metric)} |"
             )
     return "\n".join(lines)
 

@@ -130,3 +130,5 @@ def test_bad_protocol_options():
     with pytest.raises(ValueError, match=r"cache_storage='bf16' is unknown"):
         tiny(cache_storage="bf16")
     assert tiny(cameras=CAMERAS).fused_cameras is None  # averaging is a study's, one camera per run
+    with pytest.raises(ValueError, match=r"camera_mode='fuse' fuses several cameras, but cameras=\('corner',\)"):
+        tiny(cameras=("corner",), camera_mode="fuse")

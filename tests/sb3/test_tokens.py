@@ -88,6 +88,8 @@ def test_invalid_input():
     image = spaces.Box(0, 255, (3, SIZE, SIZE), np.uint8)
     with pytest.raises(ValueError, match=r"neck='conv' reads a token grid, but the features are 'cls'"):
         SparkFeaturesExtractor(image, encoder=ENCODER, neck="conv")
+    with pytest.raises(ValueError, match=r"neck_kwargs=\{'flat_size': 64\} but no neck runs"):
+        SparkFeaturesExtractor(image, encoder=ENCODER, neck_kwargs={"flat_size": 64})
     with pytest.raises(ValueError, match=r"K = 3 does not divide the encoder's 4 x 4 patch grid"):
         SparkFeaturesExtractor(image, encoder=ENCODER, features="tokens:3x3")
     layout = {"kind": "tokens:2x2", "dim": DIM, "views": 2, "proprio_dim": 0}

@@ -70,3 +70,12 @@ def test_markdown_carries_the_interval_table():
     assert "95% stratified bootstrap CIs" in text
     table = interval_table(record["intervals"]["Meta-World"]["best"], "Meta-World", "best", 100.0)
     assert table.splitlines()[-2].startswith("| baseline | 50.0 [50.0, 50.0]")
+
+
+def test_p_improve_of_a_feature_kind_is_against_its_own_baseline():
+    low, high = np.full((2, 2), 0.2), np.full((2, 2), 0.8)
+    runs = runs_from({"baseline": low, "baseline (mean)": high, "spark (mean)": high - 0.1, "spark": low + 0.1})
+    out = suite_intervals(runs, reps=200)
+    assert out["spark"]["p_improve"] == 1.0  # 0.3 over the CLS baseline's 0.2
+    assert out["spark (mean)"]["p_improve"] == 0.0  # 0.7 under its own kind's 0.8 (over CLS it would be 1.0)
+    assert "p_improve" not in out["baseline (mean)"] and "p_improve" not in out["baseline"]

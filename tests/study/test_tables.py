@@ -121,3 +121,12 @@ def test_terminal_tables_are_rendered_for_command_lines_to_print(record, capsys)
     text = screen.file.getvalue()
     assert "vit-mini-sim: baseline vs post-trained" in text and "gain (spark)" in text and "Representation" in text
     assert capsys.readouterr().out == ""  # formatting prints nothing itself
+
+
+def test_a_feature_kind_is_compared_with_its_own_baseline():
+    # baseline 50 / 80 (tokens), spark (tokens) 90: its gain is +10 over the token baseline, not +40 over CLS.
+    runs = [row(MW.format("hammer"), c, 1, b, b) for c, b in
+            (("baseline", 0.5), ("baseline (tokens:4x4)", 0.8), ("spark (tokens:4x4)", 0.9))]  # fmt: skip
+    lines = suite_table(runs, "Meta-World").splitlines()
+    assert "| gain (spark (tokens:4x4)) | + 10.0 | + 10.0 |" in lines
+    assert not any(line.startswith("| gain (baseline (tokens:4x4))") for line in lines)
