@@ -4,8 +4,8 @@ camera (N frames each) and one forward per frame (C x N forwards of one frame: a
 Real frames: a registered env made with ``cameras=[...]`` is reset and stepped with random actions, and its frames
 of every camera are kept; each variant then encodes the same frames through ``FeaturePipeline`` (``encode``) or
 ``FrameEncoder`` (one camera, one frame), interleaved call by call so drift hits every variant alike; the median
-counts. Target (issue 16): batched / per-frame >= 1.5x at bf16 on this CPU. The encoder has random weights: speed
-does not depend on their values.
+counts. Target (issue 16): batched / per-frame >= 1.5x at bf16 on this CPU. Speed does not depend on the weights'
+values (the default encoder has random ones).
 
 Run: ``python benchmarks/camera_batching.py`` (``--help`` for options). Writes
 ``benchmarks/results/camera_batching.{json,md}``.
@@ -122,7 +122,7 @@ def main(args: Args) -> list[dict]:
     frames = rollout_frames(args)
     rows = [measure(args, encoder, frames, dtype, kind) for dtype in args.dtypes for kind in args.features]
     title = (f"{len(args.cameras)} cameras x {args.num_envs} envs, {args.env_id} at {args.image_size} px, "
-             f"{args.encoder} (random weights), {torch.get_num_threads()} torch threads")  # fmt: skip
+             f"{args.encoder}, {torch.get_num_threads()} torch threads")  # fmt: skip
     table = Table(title=title)
     columns = ("dtype", "features", "1 batched forward ms", "1 forward per camera ms", "1 forward per frame ms",
                "per frame / batched (target >= 1.5)", "per camera / batched")  # fmt: skip
