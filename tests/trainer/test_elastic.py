@@ -4,6 +4,7 @@ folder that restarts rely on."""
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import re
@@ -113,18 +114,19 @@ def test_a_dead_trainers_forked_workers_do_not_hold_its_run_folder(tmp_path):
         with exclusive_folder({str(tmp_path)!r}, "a training run"):
             child = os.fork()
             if child == 0:
-                print("forked", flush=True)  # after the at-fork handlers: the child has dropped its copy
                 time.sleep(600)
                 os._exit(0)
             print(child, flush=True)
             time.sleep(600)
         """)
     holder = subprocess.Popen([sys.executable, "-c", hold], stdout=subprocess.PIPE, text=True)
-    # Both lines, in either order: killing the holder before its child has run the at-fork handlers (a loaded
-    # machine) would leave the child's copy of the lock open, which is not the case under test.
-    lines = {holder.stdout.readline().strip(), holder.stdout.readline().strip()}
-    lines.discard("forked")
-    child = int(lines.pop())
+    child = int(holder.stdout.readline())
+    # Killing the holder before its child has run the at-fork handlers (possible on a loaded machine) would leave
+    # the child's copy of the lock open, which is not the case under test: wait until the child has closed it.
+    deadline = time.monotonic() + 30
+    while any(str(tmp_path / ".lock") == os.path.realpath(fd) for fd in glob.glob(f"/proc/{child}/fd/*")):
+        assert time.monotonic() < deadline, "the forked child still holds the lock file 30 s after the fork"
+        time.sleep(0.01)
     try:
         busy = rf"is in use by pid {holder.pid} on .* \(a test\)"
         with pytest.raises(FileExistsError, match=busy), exclusive_folder(tmp_path, "a test"):
