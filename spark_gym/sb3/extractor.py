@@ -119,6 +119,18 @@ class SparkFeaturesExtractor(BaseFeaturesExtractor):
                 f"{owner}: neck_kwargs={neck_kwargs!r} but no neck runs (features={kind.spec!r}, neck 'none'); drop "
                 "neck_kwargs or use token features with neck='conv' / 'attention'"
             )
+        pixel_space = observation_space[layout.pixel_key] if layout.source == "dict" else observation_space
+        if layout.source == "dict":
+            # One batched forward, one scaling rule: every camera needs the first one's shape and dtype.
+            frames = {(observation_space[k].shape, observation_space[k].dtype) for k in layout.pixel_keys}
+            if len(frames) > 1:
+                found = ", ".join(
+                    f"{k}: {observation_space[k].shape} {observation_space[k].dtype}" for k in layout.pixel_keys
+                )
+                raise ValueError(
+                    f"{owner}: the cameras {list(layout.pixel_keys)} have frames of different shapes or dtypes "
+                    f"({found}); one batched forward needs one: render every camera at the same image_size and dtype"
+                )
         model = load_encoder(encoder)
         kind.check_encoder(model, owner)
         proprio_dim = 0 if layout.proprio_space is None else int(layout.proprio_space.shape[0])
@@ -136,12 +148,6 @@ class SparkFeaturesExtractor(BaseFeaturesExtractor):
         self.layout = layout
         self.trainable = trainable
         self.dtype = compute
-        pixel_space = observation_space[layout.pixel_key] if layout.source == "dict" else observation_space
-        if layout.source == "dict" and len({observation_space[k].shape for k in layout.pixel_keys}) > 1:
-            raise ValueError(
-                f"{owner}: the cameras {list(layout.pixel_keys)} have frames of different shapes; one batched forward "
-                "needs one size: render every camera at the same image_size"
-            )
         # SB3 divides uint8 images by 255 only when the policy normalises; float image spaces lie in [0, 1].
         self._divide = pixel_space.dtype == np.uint8 and not normalize_images
         self.encoder.requires_grad_(trainable)

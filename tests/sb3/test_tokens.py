@@ -98,5 +98,9 @@ def test_invalid_input():
     with pytest.raises(ValueError, match=r"neck='none' leaves nothing to do"):
         TokenNeckExtractor(spaces.Box(-np.inf, np.inf, (512,), np.float32), layout=layout, neck="none")
     two = spaces.Dict({"pixels/a": image, "pixels/b": spaces.Box(0, 255, (3, 2 * SIZE, 2 * SIZE), np.uint8)})
-    with pytest.raises(ValueError, match=r"frames of different shapes; one batched forward needs one size"):
+    with pytest.raises(ValueError, match=rf"different shapes or dtypes \(pixels/a: \(3, {SIZE}, {SIZE}\) uint8"):
         SparkFeaturesExtractor(two, encoder=ENCODER)
+    # A float camera beside a uint8 one would be scaled by the first one's rule: refused, before the encoder loads.
+    mixed = spaces.Dict({"pixels/a": image, "pixels/b": spaces.Box(0.0, 1.0, (3, SIZE, SIZE), np.float32)})
+    with pytest.raises(ValueError, match=rf"pixels/b: \(3, {SIZE}, {SIZE}\) float32\); one batched forward needs one"):
+        SparkFeaturesExtractor(mixed, encoder="no-such-encoder")
