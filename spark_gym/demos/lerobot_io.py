@@ -233,16 +233,19 @@ def import_lerobot(
     has_success = "next.success" in folder.features
     optional = ["observation.state", "next.reward", "next.success", "next.done"]
     folder.columns = ["frame_index", "episode_index", "timestamp", "action", *state_keys, *optional, *keys]
-    first_view: View | None = None  # the first camera's view, recorded as the file's camera and size
+    views: list[View] = []  # the first episode's views, in camera order: the file's cameras and size
     with DemoWriter(out, overwrite=overwrite) as writer:
         for row in folder.episodes:
             episode = _episode(folder, row, keys, state_keys, size=size, has_success=has_success)
             writer.add(episode)
-            first_view = first_view or next(iter(episode.pixels), None)
+            views = views or list(episode.pixels)
         kwargs: dict[str, Any] = {}
-        if first_view is not None:
-            # A LeRobot camera name is no camera of a registered env: record it only when no env is named.
-            kwargs = {"image_size": first_view[1]} | ({} if env_id else {"camera": first_view[0]})
+        if views:
+            # A LeRobot camera name is no camera of a registered env: record the cameras only when no env is named,
+            # every one of them (``DemoFile.camera_frames`` and the Minari export read them all).
+            names = [camera for camera, _ in views]
+            cameras = {} if env_id else {"cameras": names} if len(names) > 1 else {"camera": names[0]}
+            kwargs = {"image_size": views[0][1]} | cameras
         meta = DemoMeta(
             env_id=env_id,
             env_kwargs=kwargs,

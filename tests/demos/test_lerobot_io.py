@@ -215,6 +215,13 @@ def test_cameras_and_size(dataset, tmp_path):
                                [level(0, f) for f in range(LENGTHS[0])], atol=4)  # fmt: skip
     none = load_demos(import_lerobot(dataset, tmp_path / "states.hdf5", cameras=[]))
     assert all(not e.pixels for e in none) and none[1].actions.shape == (LENGTHS[1] - 1, 2)
+    # Both cameras at one size, no env named: the file names both, and they are read back together.
+    both = import_lerobot(dataset, tmp_path / "both.hdf5", size=24)
+    assert read_meta(both).env_kwargs == {"image_size": 24, "cameras": ["top", "wrist"]}
+    with DemoFile(both) as file:
+        frames = file.camera_frames(0)
+    assert list(frames) == ["top", "wrist"] and all(f.shape == (LENGTHS[0], 24, 24, 3) for f in frames.values())
+    np.testing.assert_array_equal(frames["top"], first.pixels[("top", 24)])
 
 
 def test_minimal_dataset_without_rewards_and_with_images_stored_by_path(tmp_path):
