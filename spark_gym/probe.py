@@ -216,6 +216,7 @@ def probe_demos(
             "camera": camera,
             "image_size": image_size,
             "features": features,
+            "feature_dim": int(feats[0].shape[-1]),
             "fit_episodes": len(fit),
             "held_episodes": len(held),
         }

@@ -144,8 +144,11 @@ def probe_markdown(probe: Sequence[dict[str, Any]]) -> str:
     tasks = ordered([p["env_id"] for p in probe])
     conditions = ordered([p["condition"] for p in probe])
     r2 = {(p["condition"], p["env_id"]): p["r2"] for p in probe}
+    # A row labelled with a feature kind ("baseline (tokens:4x4)") was probed on that kind, the others on CLS.
+    labelled = any(" (" in c for c in conditions)
+    kinds = "each row's features (CLS unless the row names a kind)" if labelled else "CLS features"
     lines = [
-        "**Representation probe**: ridge R² from CLS features to the true state, held-out episodes",
+        f"**Representation probe**: ridge R² from {kinds} to the true state, held-out episodes",
         "",
         "| method | " + " | ".join(_short(t) for t in tasks) + " | average |",
         "|---|" + "---|" * (len(tasks) + 1),

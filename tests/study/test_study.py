@@ -194,13 +194,18 @@ def test_feature_kinds_are_a_dimension_and_cameras_can_be_fused(tmp_path):
     assert sorted(r["condition"] for r in record["runs"]) == ["baseline", "baseline (tokens:2x2)"]
     assert all("cameras" not in r for r in record["runs"])  # one fused policy per seed, not a per-camera average
     assert sorted(p["condition"] for p in record["probe"]) == ["baseline", "baseline (tokens:2x2)"]
-    assert {p["extra"]["features"] for p in record["probe"]} == {"cls", "tokens:2x2"}
+    probed = {p["extra"]["features"]: p for p in record["probe"]}
+    assert set(probed) == {"cls", "tokens:2x2"}
+    # The probe read the kind's own values: a 2 x 2 token grid is 4 CLS-sized vectors, and it fits another R^2.
+    assert probed["tokens:2x2"]["extra"]["feature_dim"] == 4 * probed["cls"]["extra"]["feature_dim"]
+    assert probed["tokens:2x2"]["r2"] != probed["cls"]["r2"]
     tokens = tmp_path / "bc" / "baseline+tokens-2x2"
     (saved,) = tokens.glob("*/seed-1/results.json")
     result = json.loads(saved.read_text())
     assert result["protocol"]["features"] == "tokens:2x2" and result["protocol"]["camera_mode"] == "fuse"
     assert result["features"]["layout"]["views"] == 3 * 2  # 3 frames x 2 cameras
-    assert "baseline (tokens:2x2)" in (tmp_path / "tables.md").read_text()
+    tables = (tmp_path / "tables.md").read_text()
+    assert "baseline (tokens:2x2)" in tables and "R² from each row's features (CLS unless" in tables
     with pytest.raises(ValueError, match=r"StudyConfig.features: features='patches' is unknown"):
         run_study(replace(cfg, features=("patches",), out_dir=str(tmp_path / "bad")))
     with pytest.raises(ValueError, match=r"StudyConfig.features=\('cls', 'cls'\): give distinct feature kinds"):

@@ -210,6 +210,9 @@ def test_invalid_feature_and_camera_options(encoder):
         pipe.encode(frames(0, 2))
     with pytest.raises(ValueError, match=r"unequal shapes .* camera_fusion='concat' needs one shape"):
         pipe.fuse_cameras([np.zeros((2, 64), np.float32), np.zeros((2, 128), np.float32)])
+    averaging = FeaturePipeline(camera_space(), encoder, camera_fusion="mean")
+    with pytest.raises(ValueError, match=r"unequal shapes \[\(2, 64\), \(2, 128\)\]; camera_fusion='mean' needs one"):
+        averaging.fuse_cameras([np.zeros((2, 64), np.float32), np.zeros((2, 128), np.float32)])
     # An output without patch tokens cannot give pooled or token features.
     empty = EncoderOutput(cls=torch.zeros(2, 64), patches=torch.zeros(2, 0, 64))
     for kind in ("mean", "tokens:2x2"):
