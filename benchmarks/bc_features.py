@@ -47,7 +47,7 @@ class Args:
 def rows(cfg: StudyConfig, record: dict) -> list[dict]:
     """One row per task and feature kind that has finished runs: success per seed, BC seconds per run (training and
     evaluation, from each task's recorded result, so runs reused from an earlier session keep their time), the
-    feature cache's size and the probe's R^2."""
+    feature cache's size (MiB, float32) and the probe's R^2."""
     probe = {(p["env_id"], p["condition"]): p["r2"] for p in record["probe"]}
     out = []
     for task in cfg.tasks:
@@ -60,19 +60,44 @@ def rows(cfg: StudyConfig, record: dict) -> list[dict]:
             results = [read_result(cfg.out_dir, bc_key(BASELINE, task, r["seed"], kind)) for r in runs]
             out.append({"task": task.split("/")[-1], "features": kind, "seeds": [r["seed"] for r in runs],
                         "success": [r["best"] for r in runs], "seconds": [round(x["seconds"], 1) for x in results],
+                        "cache_mib": round(results[0]["results"][0]["features"]["cache_bytes"] / 2**20, 1),
                         "probe_r2": probe.get((task, label))})  # fmt: skip
     return out
 
 
+def kind_against_cls(record: dict, kinds: tuple[str, ...]) -> dict[str, dict]:
+    """P(kind > CLS) on a random task, with its 95% stratified-bootstrap interval (rliable, as the study's
+    P(improve)): each kind's runs against the CLS runs of the same tasks and seeds."""
+    from spark_gym.study.stats import suite_intervals
+
+    out = {}
+    for kind in kinds:
+        if kind == "cls":
+            continue
+        label = row_label(BASELINE, kind)
+        runs = [dict(r, condition=kind) if r["condition"] == label else r for r in record["runs"]
+                if r["condition"] in (BASELINE, label)]  # fmt: skip
+        row = suite_intervals(runs, "best")[kind]
+        out[kind] = {"p": row["p_improve"], "ci": row["p_improve_ci"], "runs": row["runs"]}
+    return out
+
+
 def table(found: list[dict]) -> str:
-    lines = ["| task | features | success % per seed (best) | mean | probe R² | BC s per run (median) |",
-             "|---|---|---|---|---|---|"]  # fmt: skip
+    lines = ["| task | features | success % per seed (best) | mean | probe R² | BC s per run (median) | cache MiB |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
     for row in found:
         success = [100 * s for s in row["success"]]
         r2 = "–" if row["probe_r2"] is None else f"{row['probe_r2']:.3f}"
         lines.append(f"| {row['task']} | {row['features']} | {', '.join(f'{s:.0f}' for s in success)} | "
-                     f"{statistics.mean(success):.1f} | {r2} | {statistics.median(row['seconds']):.0f} |")  # fmt: skip
+                     f"{statistics.mean(success):.1f} | {r2} | {statistics.median(row['seconds']):.0f} | "
+                     f"{row['cache_mib']} |")  # fmt: skip
     return "\n".join(lines) + "\n"
+
+
+def against_cls(compared: dict[str, dict]) -> str:
+    return "".join(f"\nP({kind} > cls) on a random task, best over training: {c['p']:.2f} [{c['ci'][0]:.2f}, "
+                   f"{c['ci'][1]:.2f}] (95% stratified bootstrap over {c['runs']} (task, seed) runs)\n"
+                   for kind, c in compared.items())  # fmt: skip
 
 
 def publish(args: Args, cfg: StudyConfig, record: dict, complete: bool) -> None:
@@ -86,9 +111,11 @@ def publish(args: Args, cfg: StudyConfig, record: dict, complete: bool) -> None:
               "jobs take longer, so they are indicative.\n")  # fmt: skip
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"benchmark": "bc_features", "complete": complete, "rows": found, "record": record},
-                              indent=1))  # fmt: skip
-    out.with_suffix(".md").write_text(header + "\n" + table(found) + "\n" + results_markdown(record))
+    compared = kind_against_cls(record, cfg.features)
+    out.write_text(json.dumps({"benchmark": "bc_features", "complete": complete, "rows": found,
+                               "against_cls": compared, "record": record}, indent=1))  # fmt: skip
+    out.with_suffix(".md").write_text(header + "\n" + table(found) + against_cls(compared) + "\n" +
+                                      results_markdown(record))  # fmt: skip
     print(f"wrote {out} and {out.with_suffix('.md')}")
 
 

@@ -335,3 +335,19 @@ def test_launcher_overhead(tmp_path):
     local, ray = json.loads(out.read_text())["results"]
     assert (local["launcher"], ray["launcher"]) == ("local", "ray-1cpu") and local["tasks"] == ray["tasks"] == 7
     assert ray["rows_equal_local"] and ray["wall_s"] > 0 and "| ray-1cpu |" in out.with_suffix(".md").read_text()
+
+
+def test_bc_features_compares_each_kind_with_cls():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import bc_features
+
+    def runs(label: str, scores: list[float]) -> list[dict]:
+        return [{"suite": "metaworld", "env_id": f"task-{t}", "condition": label, "seed": s, "best": scores[t],
+                 "final": scores[t]} for t in range(len(scores)) for s in (1, 2)]  # fmt: skip
+
+    cls, tokens = runs("baseline", [0.2, 0.5, 0.9]), runs("baseline (tokens:4x4)", [0.8, 0.9, 0.9])
+    compared = bc_features.kind_against_cls({"runs": cls + tokens}, ("cls", "tokens:4x4"))
+    # Better on 2 tasks, tied on the third (a tie counts half): (1 + 1 + 0.5) / 3.
+    assert set(compared) == {"tokens:4x4"} and compared["tokens:4x4"]["p"] == pytest.approx(2.5 / 3)
+    assert compared["tokens:4x4"]["runs"] == 6 and compared["tokens:4x4"]["ci"][0] <= 2.5 / 3
+    assert "P(tokens:4x4 > cls) on a random task, best over training: 0.83" in bc_features.against_cls(compared)
