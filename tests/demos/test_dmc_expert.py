@@ -156,7 +156,7 @@ def test_expert_state_is_the_observed_state_through_contacts(make):
     expert.reset()
     touch = env.state_slices["touch"]
     touched = 0
-    for _ in range(40):
+    for _ in range(100):  # the spinner is touched on a few steps of each turn
         np.testing.assert_array_equal(expert.state(), info["state"])
         _, _, _, _, info = env.step(expert.act())
         touched += bool(np.any(info["state"][touch]))
