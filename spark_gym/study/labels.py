@@ -10,8 +10,13 @@ def row_label(condition: str, kind: str) -> str:
     return condition if kind == "cls" else f"{condition} ({kind})"
 
 
+def kind_of(label: str) -> str:
+    """A row's feature kind, read from its name (``spark (tokens:4x4)`` -> ``tokens:4x4``; ``spark`` -> ``cls``)."""
+    _, bracket, kind = label.partition(" (")
+    return kind[:-1] if bracket and kind.endswith(")") else "cls"
+
+
 def baseline_of(label: str) -> str:
     """The row a row is compared with: the baseline of its own feature kind (``spark (tokens:4x4)`` ->
     ``baseline (tokens:4x4)``; ``spark`` -> ``baseline``)."""
-    _, bracket, kind = label.partition(" (")
-    return row_label(BASELINE, kind[:-1]) if bracket and kind.endswith(")") else BASELINE
+    return row_label(BASELINE, kind_of(label))

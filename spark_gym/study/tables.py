@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..plotting import subplots
-from .labels import BASELINE, baseline_of, row_label  # noqa: F401  (BASELINE, row_label: used by callers)
+from .labels import BASELINE, baseline_of, kind_of, row_label  # noqa: F401  (BASELINE, row_label: used by callers)
 from .stats import interval_table
 
 STATS = ("best", "final")
@@ -145,7 +145,7 @@ def probe_markdown(probe: Sequence[dict[str, Any]]) -> str:
     conditions = ordered([p["condition"] for p in probe])
     r2 = {(p["condition"], p["env_id"]): p["r2"] for p in probe}
     # A row labelled with a feature kind ("baseline (tokens:4x4)") was probed on that kind, the others on CLS.
-    labelled = any(" (" in c for c in conditions)
+    labelled = any(kind_of(c) != "cls" for c in conditions)
     kinds = "each row's features (CLS unless the row names a kind)" if labelled else "CLS features"
     lines = [
         f"**Representation probe**: ridge R² from {kinds} to the true state, held-out episodes",
