@@ -219,6 +219,24 @@ def render_timing(path: Path, size: int, target: int, workers: int) -> dict:
     }
 
 
+def reach_note(path: Path) -> list[str]:
+    """A paragraph on the Kitchen resets out of the arm's reach, from ``benchmarks/kitchen_reach.py``'s JSON."""
+    if not path.exists():
+        return []
+    moved = [r for r in json.loads(path.read_text())["results"] if r["desk_noise"] > 0 and r["out_of_reach"]]
+    if not moved:
+        return []
+    parts = [f"{r['task']} {r['out_of_reach']} of {r['resets']} (seeds {', '.join(map(str, r['seeds_out_of_reach']))}; "
+             f"{r['beyond_fingertips']} beyond the fingertips too)" for r in moved]  # fmt: skip
+    return [
+        "Kitchen rows use the registered envs' R3M protocol, desk move included: in some resets the moved kitchen "
+        "puts the task's first contact point out of the end-effector site's reach (`kitchen_reach.md`: "
+        + "; ".join(parts)
+        + "): there only a grasp with the fingertips can succeed, and beyond them nothing can.",
+        "",
+    ]
+
+
 def markdown(rows: list[dict], notes: list[str], workers: int, load: tuple[float, float]) -> str:
     lines = [
         "# Expert success and demo generation time",
@@ -232,6 +250,7 @@ def markdown(rows: list[dict], notes: list[str], workers: int, load: tuple[float
         "file's camera, its time per frame scaled to all demos' frames over the workers.",
         "",
     ]
+    lines += reach_note(RESULTS / "kitchen_reach.json")
     if any(r.get("kept") for r in rows):
         lines += [
             "Rows measured at another time than this run were kept from an earlier run (`--keep-others`); "

@@ -19,12 +19,14 @@ R3M's evaluation protocol (robohive ``v0.0.5``, the release R3M's evaluation pin
   0.5) x joint range`` (``joint_noise`` = 0.05: +-2.5% of each range, not clipped, as R3M), and with
   ``desk_noise=R3M_DESK_NOISE`` (0.1) the whole kitchen (the ``desk`` body: counters, oven, cabinets, microwave; not
   the arm, not the kettle) is moved by ``U(-desk_noise, desk_noise)^3`` m, drawn again while the start state has
-  more than ``DESK_MAX_CONTACTS`` (4) contacts, as R3M does. The default is 0 (no move) until the scripted experts
-  reach every moved kitchen: moved 5-10 cm left and down, the microwave handle is out of their reach (micro-open
-  solved in 7 of 10 R3M resets, 10 of 10 without the move). R3M draws the desk from numpy's global generator; here
-  every draw comes from ``reset(seed=...)`` (with the seed of the simulator's observation noise, which its velocity
-  controller integrates), so a seed fixes the pixels and the trajectory. The start pose is FrankaKitchen-v1's (R3M's
-  is robohive's keyframe 1: the same posture within 0.12 rad).
+  more than ``DESK_MAX_CONTACTS`` (4) contacts, as R3M does; both are the defaults. Moved left, away and down, part
+  of the kitchen is out of the arm's reach: no joint configuration inside the limits brings the end-effector site to
+  the grasp point of the microwave handle in 8 of 50 resets (by 1.0-7.3 cm) or of the left door's handle in 15 of 50
+  (by 1.2-10.5 cm; the fingertips reach 4.5 cm beyond the site, so the door expert still grasps most of them), which
+  bounds any policy's success on those tasks (``benchmarks/results/kitchen_reach.md``). R3M draws the desk from
+  numpy's global generator; here every draw comes from ``reset(seed=...)`` (with the seed of the simulator's
+  observation noise, which its velocity controller integrates), so a seed fixes the pixels and the trajectory. The
+  start pose is FrankaKitchen-v1's (R3M's is robohive's keyframe 1: the same posture within 0.12 rad).
 - Reward: dense, ``-|qpos[joint] - target|`` (rad, or m for ``sdoor-open``): 0 at the target, never positive.
   Episodes never terminate on success.
 - Observations: pixels and ``proprio`` = the 9 robot joint positions (7 arm hinges in rad, 2 finger slides in m),
@@ -32,21 +34,20 @@ R3M's evaluation protocol (robohive ``v0.0.5``, the release R3M's evaluation pin
   ``qpos`` (30: robot 0-8, knobs and burners 9-16, light 17-18, slide door 19, hinge doors 20-21, microwave 22,
   kettle free joint 23-29) then ``qvel`` (29). ``info["goal_distance"]`` is ``|qpos[joint] - target|``.
 - Actions: float32 (9,) in [-1, 1], normalised joint velocity commands: gymnasium-robotics' ``FrankaRobot.step``
-  clips them, scales them by ``act_rng`` (``velocity_range``: 1 commands 2 rad/s of an arm joint, 2 m/s of a
-  finger) and sends the position servos the target ``observed qpos + act_rng x action x dt`` (the observation
-  carries +-0.001 rad of noise), clipped to its config's position bounds; one control step = 40 physics steps of
-  2 ms = 0.08 s, as in robohive (frame skip 40, MuJoCo's default 2 ms step). R3M's range (robohive v0.0.5
+  clips them, scales them by ``act_rng`` (``velocity_range``: R3M's, 1 commands 2 pi rad/s of an arm joint, 2 pi m/s
+  of a finger) and sends the position servos the target ``observed qpos + act_rng x action x dt`` (the observation
+  carries +-0.001 rad of noise), clipped to its config's position bounds; one control step = 40 physics steps of 2
+  ms = 0.08 s, as in robohive (frame skip 40, MuJoCo's default 2 ms step). R3M's range (robohive v0.0.5
   ``franka_kitchen.config``, ``vel_range``, the same for all 9 actuators; robohive's ``process_actuator`` adds it,
-  times dt, to the simulator's joint position) is ``R3M_VELOCITY_RANGE`` = 2 pi, an option here
-  (``velocity_range=R3M_VELOCITY_RANGE``), not the default. What a joint does is the servo's, and the servos are
-  robohive's franka_sim ones in both (kp 870, force 87 N m, damping 100 on joints 1-4; kp 120, 12 N m, damping
-  10 on 5-7): below the force limit a joint commanded at v moves at about 0.52 v (joints 1-4; the servo lags a
-  target re-aimed from the joint each step), so 2 pi moves it pi times as far per step for the same action
-  (tested), but a full action is capped by force / damping at 0.87 rad/s (1.2 on joints 5-7) under either range:
-  no joint reaches 2 rad/s, let alone 2 pi. Under 2 pi, the scripted experts (which read ``act_rng``) need the
-  same steps without noise (about light 37, sdoor 41, knob1 57, micro 97, ldoor 103: they are not at the force limit),
-  but demo noise 0.1 becomes 3.1x more motion (hand jitter 1.3 cm rms per axis against 0.45) and their success
-  inside the horizons falls (seeds 0-9: light 8/10, micro 3/10; knob1, ldoor and sdoor 10/10).
+  times dt, to the simulator's joint position) is ``R3M_VELOCITY_RANGE`` = 2 pi, the default here;
+  FrankaKitchen-v1's own 2 is ``velocity_range=FRANKA_KITCHEN_VELOCITY_RANGE``. What a joint does is the servo's,
+  and the servos are robohive's franka_sim ones in both (kp 870, force 87 N m, damping 100 on joints 1-4; kp 120, 12
+  N m, damping 10 on 5-7): below the force limit a joint commanded at v moves at about 0.52 v (joints 1-4; the servo
+  lags a target re-aimed from the joint each step), so 2 pi moves it pi times as far per step for the same action
+  (tested), but a full action is capped by force / damping at 0.87 rad/s (1.2 on joints 5-7) under either range: no
+  joint reaches 2 rad/s, let alone 2 pi. The scripted experts read ``act_rng`` and need the same steps under either
+  range (they are not at the force limit); their demo noise is in rad/s (FrankaKitchen-v1's action units, rescaled
+  to the env's range), since the same 0.1 action units under 2 pi shake the hand 3.1x more.
 - Cameras (``CAMERAS``): ``left_cap2`` (default) and ``right_cap2``, R3M's two views (``PROTOCOL_CAMERAS``),
   added to the model as robohive v0.0.5 defines them (``franka_kitchen.xml``, lines 57-58: tracking cameras aimed
   at the body ``knob 1`` from (-1.4, -1.0, 1.8) and at the ``microwave`` from (1.3, -0.7, 3.4)); they follow the
@@ -56,8 +57,8 @@ R3M's evaluation protocol (robohive ``v0.0.5``, the release R3M's evaluation pin
   gymnasium-robotics' default Kitchen view (distance 2.2, azimuth 70, elevation -35). Cameras change no dynamics.
 - Episodes (``HORIZONS``, applied by registration's TimeLimit): R3M's ids run 50 steps (4 s). The scripted expert
   (``KitchenExpert``, demo noise 0.1, R3M's rule, seeds 0-9) needs on average light 38, sdoor 42, knob1 61, micro
-  120 (at most 156) and ldoor 104 steps to success, and without noise about as many under R3M's 2 pi range (above),
-  so 50 steps fit light-on and sdoor-open only. The arm is not what is slower: robohive v0.0.5's Franka has the
+  120 (at most 156) and ldoor 104 steps to success, as many under either velocity range (above), so 50 steps fit
+  light-on and sdoor-open only. The arm is not what is slower: robohive v0.0.5's Franka has the
   same servos, joints, timestep and frame skip (``franka_sim`` ``actuator0.xml``, ``assets.xml``; only joint 6's
   control range differs, outside its joint range), so R3M's arm is capped at the same 0.87 / 1.2 rad/s. The
   scripts' paths are: the knob turn saturates joint 5, and the door scripts grasp, pull part way, let go and sweep
@@ -107,9 +108,7 @@ SUCCESS_STEPS = 5  # an episode succeeds when solved on more than this many step
 KETTLE_TOLERANCE = (SOLVED_FRACTION * 3.0, SOLVED_FRACTION * 6.28)  # (m per axis, rad)
 JOINT_NOISE = 0.05  # R3M: qpos += JOINT_NOISE * (U - 0.5) * range, on the 9 robot joints
 R3M_DESK_NOISE = 0.1  # m: R3M moves the kitchen by U(-0.1, 0.1)^3 at every reset
-# Not the default yet: moved 5-10 cm left and down, the microwave handle is out of the scripted expert's reach
-# (micro-open solved in 7 of 10 such resets).
-DESK_NOISE = 0.0
+DESK_NOISE = R3M_DESK_NOISE
 DESK_MAX_CONTACTS = 4  # R3M draws the desk offset again while the start state has more contacts
 DESK_BODY = "desk"
 PROTOCOL_CAMERAS = ("left_cap2", "right_cap2")
@@ -128,10 +127,10 @@ CAP_CAMERA_POSITIONS = {"left_cap": (-1.4, -0.75, 3.0), "right_cap": (1.4, -0.75
 PROPRIO_DIM = 9
 ARM_DOF = 7
 # rad/s (m/s for a finger) that an action of 1 commands: R3M's is robohive v0.0.5's franka_kitchen.config vel_range
-# (4 pi / 2, all 9 actuators). Not the default: at demo noise 0.1 it jitters the hand 3x more and the door experts
-# fail (see the module notes). The default is FrankaKitchen-v1's own 2.
+# (4 pi / 2, all 9 actuators), the default; FrankaKitchen-v1's own is 2.
 R3M_VELOCITY_RANGE = 2 * math.pi
-VELOCITY_RANGE = 2.0
+FRANKA_KITCHEN_VELOCITY_RANGE = 2.0
+VELOCITY_RANGE = R3M_VELOCITY_RANGE
 
 # gymnasium-robotics' FrankaKitchen subtask names, which people pass by habit, and what they mean here.
 GYMNASIUM_ROBOTICS_SUBTASKS = {
@@ -199,10 +198,11 @@ class KitchenPixelEnv(PixelTaskEnv):
             ``CAMERAS`` (default ``"left_cap2"``; R3M's two views: ``cameras=["left_cap2", "right_cap2"]``).
         joint_noise: R3M's reset noise, a fraction of each robot joint's range: each of the 9 robot joints
             starts ``joint_noise x (U - 0.5) x range`` from FrankaKitchen-v1's start (>= 0; default 0.05).
-        desk_noise: half-width, m, of the uniform offset of the whole kitchen at reset (>= 0; R3M's is
-            ``R3M_DESK_NOISE`` = 0.1; default 0, see the module notes). Both 0 give FrankaKitchen-v1's fixed start.
-        velocity_range: rad/s (m/s for a finger) that an action of 1 commands (> 0; default 2, FrankaKitchen-v1's;
-            R3M's is ``R3M_VELOCITY_RANGE`` = 2 pi, see the module notes).
+        desk_noise: half-width, m, of the uniform offset of the whole kitchen at reset (>= 0; default
+            ``R3M_DESK_NOISE`` = 0.1, R3M's; see the module notes). Both 0 give FrankaKitchen-v1's fixed start.
+        velocity_range: rad/s (m/s for a finger) that an action of 1 commands (> 0; default
+            ``R3M_VELOCITY_RANGE`` = 2 pi, R3M's; FrankaKitchen-v1's is ``FRANKA_KITCHEN_VELOCITY_RANGE`` = 2, see
+            the module notes).
 
     Attributes:
         joint_name: the model joint the task scores, e.g. ``"microwave"``.
@@ -246,7 +246,8 @@ class KitchenPixelEnv(PixelTaskEnv):
         if bad or not math.isfinite(velocity_range) or velocity_range <= 0:
             raise ValueError(
                 f"KitchenPixelEnv: velocity_range={velocity_range!r} must be a finite number > 0 (rad/s that an "
-                f"action of 1 commands, e.g. {VELOCITY_RANGE}, FrankaKitchen-v1's, or R3M_VELOCITY_RANGE = 2 pi, R3M's)"
+                "action of 1 commands, e.g. R3M_VELOCITY_RANGE = 2 pi, R3M's, or "
+                f"{FRANKA_KITCHEN_VELOCITY_RANGE}, FrankaKitchen-v1's)"
             )
         self.velocity_range = float(velocity_range)
         require("gymnasium_robotics", "kitchen")

@@ -351,3 +351,15 @@ def test_bc_features_compares_each_kind_with_cls():
     assert set(compared) == {"tokens:4x4"} and compared["tokens:4x4"]["p"] == pytest.approx(2.5 / 3)
     assert compared["tokens:4x4"]["runs"] == 6 and compared["tokens:4x4"]["ci"][0] <= 2.5 / 3
     assert "P(tokens:4x4 > cls) on a random task, best over training: 0.83" in bc_features.against_cls(compared)
+
+
+def test_kitchen_reach_finds_the_moved_microwave_handle_out_of_reach(tmp_path):
+    # Reset 0 of the registered micro-open moves the kitchen (-9.3, +4.6, -6.5) cm: its handle is ~1.0 m from the
+    # shoulder, past the arm's reach; unmoved it is reachable (the search must find the point, 0 cm).
+    out = tmp_path / "r.json"
+    run("kitchen_reach.py", "--tasks", "micro-open", "--resets", "1", "--starts", "4", "--out", str(out))
+    unmoved, moved = json.loads(out.read_text())["results"]
+    assert (unmoved["desk_noise"], moved["desk_noise"]) == (0.0, 0.1)
+    assert unmoved["out_of_reach"] == 0 and unmoved["worst_m"] < 1e-3
+    assert moved["seeds_out_of_reach"] == [0] and 0.045 < moved["worst_m"] < 0.06
+    assert "| micro-open | 0.1 | handle grasp | 1 | 1 | 1 |" in out.with_suffix(".md").read_text()

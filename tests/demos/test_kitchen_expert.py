@@ -69,28 +69,59 @@ def test_light_on_solves(make):
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["knob1-on", "sdoor-open", "micro-open", "ldoor-open"])
 def test_task_solves(make, task):
-    check_solves(make(task), task, seeds=(0, 1, 2))
+    # Seed 0 moves the kitchen (R3M's desk move) so far that neither handle is in the arm's reach
+    # (benchmarks/results/kitchen_reach.md); seeds 1-3 are inside it for every task.
+    check_solves(make(task), task, seeds=(1, 2, 3))
 
 
-def test_tracks_r3m_velocity_range():
-    # The tracker reads the env's action scale: noiseless, light-on succeeds under R3M's 2 pi rad/s range in the
-    # steps it needs under the default 2 rad/s (measured: 42-46 of 10 seeds either way).
-    from spark_gym.envs.kitchen import R3M_VELOCITY_RANGE
-
-    env = gym.make("SparkGym/Kitchen-light-on-v0", image_size=SIZE, velocity_range=R3M_VELOCITY_RANGE)
+@pytest.mark.parametrize("velocity_range", [2.0, 2 * np.pi])
+def test_tracks_either_velocity_range(velocity_range):
+    # The tracker reads the env's action scale: noiseless, light-on succeeds under FrankaKitchen-v1's 2 rad/s
+    # and under R3M's 2 pi (the default) in about the same steps (measured: 42-46 of 10 seeds either way).
+    env = gym.make("SparkGym/Kitchen-light-on-v0", image_size=SIZE, velocity_range=velocity_range)
     try:
         env.unwrapped.render_pixels = False
-        assert env.unwrapped.kitchen.robot_env.act_rng[0] == pytest.approx(2 * np.pi)
+        assert env.unwrapped.kitchen.robot_env.act_rng[0] == pytest.approx(velocity_range)
         successes, actions = rollout(env, KitchenExpert(env.unwrapped), seed=0, steps=60)
-        assert successes.index(True) < 55 and np.abs(actions[:, :7]).max() < 1  # not saturated at 2 pi
+        assert successes.index(True) < 55
+        if velocity_range > 2:
+            assert np.abs(actions[:, :7]).max() < 1  # the same joint speeds are smaller actions: none saturated
     finally:
         env.close()
+
+
+def test_noise_is_the_same_joint_velocity_under_either_range():
+    # The expert's noise is in FrankaKitchen-v1's action units (1 = 2 rad/s): under R3M's 2 pi range the same
+    # seed adds the same rad/s of jitter, noise x 2 / (2 pi) action units.
+    from spark_gym.envs.kitchen import R3M_VELOCITY_RANGE
+
+    jitter = {}
+    for velocity_range in (2.0, R3M_VELOCITY_RANGE):
+        env = gym.make("SparkGym/Kitchen-light-on-v0", image_size=SIZE, velocity_range=velocity_range)
+        try:
+            env.unwrapped.render_pixels = False
+            env.reset(seed=0)
+            expert = KitchenExpert(env.unwrapped, noise=DEMO_NOISE, seed=3)
+            noisy = expert.act().astype(np.float64)
+            expert.reset()  # the same state and leg: the noiseless action the noise was added to
+            clean = expert.expert_action().astype(np.float64)
+            # rad/s (m/s for a finger); NaN where the action was clipped (saturated joints and fingers)
+            inside = np.abs(clean) < 1 - 4 * DEMO_NOISE
+            jitter[velocity_range] = np.where(inside, (noisy - clean) * velocity_range, np.nan)
+            assert expert.noise == pytest.approx(DEMO_NOISE * 2.0 / velocity_range)
+        finally:
+            env.close()
+    both = ~np.isnan(jitter[2.0]) & ~np.isnan(jitter[R3M_VELOCITY_RANGE])
+    assert both.sum() >= 3
+    np.testing.assert_allclose(jitter[R3M_VELOCITY_RANGE][both], jitter[2.0][both], rtol=1e-5, atol=1e-6)
+    assert np.abs(jitter[2.0][both]).max() > 0.05  # noise was drawn
 
 
 def test_make_expert_picks_kitchen(make):
     env = make("sdoor-open")
     expert = make_expert(env.unwrapped, noise=0.05, seed=3)
-    assert isinstance(expert, KitchenExpert) and expert.noise == 0.05
+    # In FrankaKitchen-v1's action units (1 = 2 rad/s), rescaled to the env's default 2 pi range.
+    assert isinstance(expert, KitchenExpert) and expert.noise == pytest.approx(0.05 * 2 / (2 * np.pi))
 
 
 def test_noiseless_is_deterministic(make):

@@ -8,6 +8,7 @@ import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
@@ -266,7 +267,7 @@ def test_r3m_cameras_in_the_compiled_model(make):
 
 
 # -- action scale ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("velocity_range", [kitchen.VELOCITY_RANGE, kitchen.R3M_VELOCITY_RANGE])
+@pytest.mark.parametrize("velocity_range", [kitchen.FRANKA_KITCHEN_VELOCITY_RANGE, kitchen.R3M_VELOCITY_RANGE])
 def test_action_commands_the_velocity_range(make, velocity_range):
     # FrankaRobot.step: the servos' position targets are the observed joints + velocity_range x action x dt.
     env = make("light-on", joint_noise=0, velocity_range=velocity_range)
@@ -281,6 +282,16 @@ def test_action_commands_the_velocity_range(make, velocity_range):
     assert robot.dt == pytest.approx(0.08)
     np.testing.assert_allclose(robot.data.ctrl[:9], expected, rtol=0, atol=1e-12)
     assert np.all((expected[:7] > bounds[:7, 0]) & (expected[:7] < bounds[:7, 1]))  # no arm target was clipped
+
+
+def test_default_velocity_range_is_r3ms():
+    # robohive v0.0.5 franka_kitchen.config: vel_range 4 pi / 2 on all 9 actuators; the registered ids use it.
+    env = gym.make("SparkGym/Kitchen-micro-open-v0", image_size=16)
+    try:
+        assert env.unwrapped.velocity_range == pytest.approx(2 * np.pi)
+        np.testing.assert_allclose(env.unwrapped.kitchen.robot_env.act_rng, np.full(9, 2 * np.pi))
+    finally:
+        env.close()
 
 
 def _joint1_speed(env: KitchenPixelEnv, action: float) -> float:
@@ -305,9 +316,8 @@ def test_arm_speed_under_r3m_velocity_range(make):
     # At full action both are capped by the force limit at 87 / 100 = 0.87 rad/s, far from 2 pi rad/s: no
     # servo of this model follows 2 pi rad/s. Tolerances: the +-0.001 rad observation noise the controller aims
     # from is +-0.0125 rad/s per step, under 1% of these speeds averaged over 6 steps; 3% leaves the rest.
-    envs = [
-        make("light-on", joint_noise=0, velocity_range=r) for r in (kitchen.VELOCITY_RANGE, kitchen.R3M_VELOCITY_RANGE)
-    ]
+    ranges = (kitchen.FRANKA_KITCHEN_VELOCITY_RANGE, kitchen.R3M_VELOCITY_RANGE)
+    envs = [make("light-on", joint_noise=0, velocity_range=r) for r in ranges]
     for env in envs:
         env.render_pixels = False
     slow, fast = (_joint1_speed(env, 0.2) for env in envs)
@@ -318,11 +328,12 @@ def test_arm_speed_under_r3m_velocity_range(make):
 
 
 def test_recompiled_model_keeps_the_dynamics(make):
-    # Adding cameras must not change physics: our env without reset noise against FrankaKitchen-v1 itself.
+    # Adding cameras must not change physics: our env without reset noise, at FrankaKitchen-v1's own velocity
+    # range, against FrankaKitchen-v1 itself.
     from gymnasium.utils import seeding
     from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
 
-    env = make("ldoor-open", joint_noise=0, desk_noise=0)
+    env = make("ldoor-open", joint_noise=0, desk_noise=0, velocity_range=kitchen.FRANKA_KITCHEN_VELOCITY_RANGE)
     reference = KitchenEnv(tasks_to_complete=[], terminate_on_tasks_completed=False)
     try:
         reference.robot_env.init_qpos = env.home_qpos
@@ -344,7 +355,7 @@ def test_reset_noise_bounds(make):
     reference = KitchenEnv(tasks_to_complete=[])
     start = reference.robot_env.init_qpos.copy()
     reference.close()
-    noisy, still = make("knob1-on", desk_noise=kitchen.R3M_DESK_NOISE), make("knob1-on", joint_noise=0)
+    noisy, still = make("knob1-on"), make("knob1-on", joint_noise=0, desk_noise=0)
     model, data = noisy._sim_model_data()
     half_width = 0.025 * np.diff(model.jnt_range[:9], axis=1)[:, 0]  # R3M: 0.05 x (U - 0.5) x range
     offsets, moved = [], []
@@ -359,9 +370,7 @@ def test_reset_noise_bounds(make):
     moved, offsets = np.array(moved), np.array(offsets)
     assert moved.max() <= 1 + 1e-9 and moved.max() > 0.5  # inside the bounds, and using them
     assert np.abs(offsets).max() <= kitchen.R3M_DESK_NOISE and np.abs(offsets).max() > 0.05
-    default = make("knob1-on")
-    default.reset(seed=1)
-    assert kitchen.DESK_NOISE == 0.0 and not np.any(default.desk_offset)  # not the default yet
+    assert noisy.desk_noise == kitchen.DESK_NOISE == kitchen.R3M_DESK_NOISE == 0.1  # R3M's move is the default
     noisy.reset(seed=3)
     np.testing.assert_array_equal(noisy.desk_offset, offsets[3])  # seeded
     home = noisy.unwrapped.home_qpos

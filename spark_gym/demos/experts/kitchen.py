@@ -7,19 +7,23 @@ move on (reached within a tolerance, a predicate on the task joint, or a timeout
 
 - ``light-on``: push the switch lever's tip from 8 cm right of it to 10 cm left of where it is, fingers closed.
 - ``sdoor-open``: from left of the slide door's handle, push right, the target 15 cm ahead of the handle.
-- ``knob1-on``: grasp the knob bar with the hand pitched 0.8 rad down, roll 2.5 rad about world +y.
+- ``knob1-on``: grasp the knob bar with the hand pitched 0.8 rad down (more in a lowered kitchen), roll 2.5 rad
+  about world +y.
 - ``micro-open``, ``ldoor-open``: grasp the handle, pull the door part way round its hinge, let go, go round
   its free edge (the microwave's after backing off the handle, the left door's straight from it) and drag it open
   from the inside. A handle slipping out of the fingers (MuJoCo's soft contacts creep under load) is grasped
   again, or let go if the door is already open enough.
 
-With ``DEMO_NOISE`` = 0.1 (the Gaussian action noise for demonstrations), R3M's success rule (every scored object
-within 0.15 of its range of its goal on more than 5 steps) and R3M's joint reset noise, seeds 0-9 all succeed
-inside the registered horizon; mean (max) steps to success (the 6th solved step): light 38 (43), sdoor 42 (44),
-knob1 61 (66), ldoor 104 (121), micro 120 (156) (horizons 100, 150, 200, 400, 250). R3M's 50 steps fit light and
-sdoor (10 of 10; 8 and 9 of 10 with R3M's desk move); the knob turn and the door scripts need more: the hand's
-trip to the knob or handle alone takes 20-35 steps, the knob turns at about 0.6 rad/s (joint 5 saturated), and a
-door needs its grasp, pull, trip round the edge and sweep.
+With ``DEMO_NOISE`` = 0.1 (the Gaussian action noise for demonstrations, in rad/s terms the same under either
+velocity range) and the registered envs' R3M protocol (success: every scored object within 0.15 of its range of its
+goal on more than 5 steps; joint reset noise; desk move; 2 pi rad/s range), mean (max) steps to success (the 6th
+solved step): light 42 (68), sdoor 44 (83), knob1 72 (176), ldoor 125 (216), micro 146 (223) (horizons 100, 150,
+200, 400, 250); success in 50 resets: knob1, light, sdoor 50, ldoor 44, micro 37, the misses mostly kitchens moved
+out of the arm's reach (``benchmarks/results/kitchen_reach.md``). Unmoved (``desk_noise=0``), seeds 0-9 all
+succeed: light 38, sdoor 41, knob1 60, ldoor 106, micro 121 steps. R3M's 50 steps fit light and sdoor (17 and 16
+of 20 moved kitchens); the knob turn and the door scripts need more: the hand's trip to the knob or handle alone
+takes 20-35 steps, the knob turns at about 0.6 rad/s (joint 5 saturated), and a door needs its grasp, pull, trip
+round the edge and sweep.
 """
 
 from __future__ import annotations
@@ -49,7 +53,12 @@ PULL_SPEED = 0.2
 APPROACH_SPEED = 1.0
 # Steps with the fingers closing before a grasped knob is turned (they close in about 2 steps at full action).
 GRIP_STEPS = 3
-KNOB_PITCH = -0.8  # rad about world x: the hand points down into the knob (at -1.0 its palm brushes knob 3 above)
+# rad about world x: the hand points down into the knob (at -1.0 its palm brushes knob 3 above), the more so the
+# further R3M's desk move has lowered the kitchen or moved it left: pitch = KNOB_PITCH + KNOB_PITCH_PER_M . (dx, dz)
+# of the move. At a fixed -0.8, joint 6 reached its limit mid-turn in 2 of 20 lowered kitchens; at -0.9 the palm
+# turned knob 3 in 2 of 50 kitchens moved right (seeds 0-49: 48/50 fixed at -0.9, 50/50 with the rule).
+KNOB_PITCH = -0.8
+KNOB_PITCH_PER_M = (0.3, 1.0)  # rad per m of the kitchen's move right (x) and up (z)
 KNOB_GRIP_DEPTH = 0.031  # m: the end-effector site stops this far short of the knob site along the approach
 # m: the end-effector site stops this far short of a door handle's axis, so the bar sits near the base of the
 # finger pads (they span -1 to +4.5 cm from the site along the approach): under load the soft contacts let it
@@ -66,6 +75,7 @@ class Scene:
     def __init__(self, env: PixelTaskEnv) -> None:
         import mujoco
 
+        self.env = env
         self.model, self.data = env.kitchen.robot_env.model, env.kitchen.robot_env.data
         self.qpos_index = env.qpos_index
         self.joint_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, env.joint_name)
@@ -74,6 +84,11 @@ class Scene:
     def reset(self) -> None:
         """Forget where the sites started; they are recorded again when first read this episode."""
         self._start = {}
+
+    @property
+    def desk_offset(self) -> np.ndarray:
+        """How far this episode's reset moved the whole kitchen (R3M's desk move), m, world frame (3,)."""
+        return np.asarray(self.env.desk_offset, dtype=np.float64)
 
     def site(self, name: str, live: bool = True) -> np.ndarray:
         """A site's world position, m: now (``live``) or where it was first read this episode (before the hand
@@ -177,15 +192,25 @@ def _knob() -> tuple[list[Waypoint], int]:
     # Grasp the vertical knob bar between the fingers (they open along x), the hand pitched down so the wrist
     # (joint 6) stays clear of its limits through the turn, then roll the hand about the knob's axis (world +y);
     # over-rotate, since the grip slips a little.
-    pitched = rotation_about(np.array([1.0, 0.0, 0.0]), KNOB_PITCH) @ FORWARD
-    approach = pitched[:, 2]
-    grip = at("knob1_site", *(-KNOB_GRIP_DEPTH * approach))
-    turned = rotation_about(np.array([0.0, 1.0, 0.0]), KNOB_ROLL) @ pitched
+    def pitched(scene: Scene) -> np.ndarray:
+        move = scene.desk_offset
+        pitch = KNOB_PITCH + KNOB_PITCH_PER_M[0] * move[0] + KNOB_PITCH_PER_M[1] * move[2]
+        return rotation_about(np.array([1.0, 0.0, 0.0]), pitch) @ FORWARD
+
+    def out(depth: float) -> Target:
+        # On the approach line through the knob, ``depth`` m short of it.
+        return lambda scene: scene.site("knob1_site", live=False) - depth * pitched(scene)[:, 2]
+
+    grip = out(KNOB_GRIP_DEPTH)
+
+    def turned(scene: Scene) -> np.ndarray:
+        return rotation_about(np.array([0.0, 1.0, 0.0]), KNOB_ROLL) @ pitched(scene)
+
     # The fingers close from 1.5 cm short of the grasp (they open 8 cm apart and centre the bar; the last
     # centimetre to 0.8 cm took 6-9 steps), after a start 10 cm out along the approach (12 cm cost 2 more steps;
     # a start passed at 4 cm lets a finger land on the bar in a reset with R3M's desk move).
     return [
-        Waypoint(at("knob1_site", *(-0.10 * approach)), rotation=pitched, tolerance=0.02, speed=APPROACH_SPEED),
+        Waypoint(out(0.10), rotation=pitched, tolerance=0.02, speed=APPROACH_SPEED),
         Waypoint(grip, rotation=pitched, tolerance=0.015),
         Waypoint(grip, rotation=pitched, finger=CLOSED, until=lambda s: False, timeout=GRIP_STEPS),
         Waypoint(grip, rotation=turned, finger=CLOSED, until=lambda s: s.angle < -1.45, timeout=50),
@@ -216,6 +241,7 @@ class Door:
     back_off: float = 0.12  # m: after letting go, back out along the grip's approach first (0: straight round)
 
 
+MICRO_GRIP_PITCH = -0.3  # rad about world x: the hand grasping the microwave handle points this far down
 YAWED = rotation_about(np.array([0.0, 0.0, 1.0]), 0.6) @ FORWARD  # pointing forward-left
 DOORS = {
     "micro-open": Door(
@@ -224,7 +250,10 @@ DOORS = {
         pull_to=-0.35,
         open_enough=-0.25,
         sweep_to=-1.4,
-        grip=FORWARD,
+        # Pitched down: with R3M's desk move the handle can sit 10 cm lower and further out, where the level grip
+        # drives joints 2 and 7 into their limits short of it (seeds 0-19: 12 solved against 8, of the 13 in reach;
+        # the unmoved kitchen 10 of 10 either way).
+        grip=rotation_about(np.array([1.0, 0.0, 0.0]), MICRO_GRIP_PITCH) @ FORWARD,
         grip_turns=True,
         sweep=DOWN,
         sweep_turns=True,
@@ -357,8 +386,12 @@ class KitchenExpert(Expert):
 
     Args:
         env: the unwrapped ``SparkGym/Kitchen-<task>-v0`` env (a ``KitchenPixelEnv``).
-        noise: action-noise std (see :class:`~spark_gym.demos.experts.base.Expert`); ``DEMO_NOISE`` (0.1) is
-            the level demonstrations use and the one the success rates above were measured at.
+        noise: action-noise std (see :class:`~spark_gym.demos.experts.base.Expert`) in FrankaKitchen-v1's
+            action units (1 = 2 rad/s of an arm joint), whatever the env's ``velocity_range``: the expert adds
+            ``noise x 2 / velocity_range`` action units (0.1 -> 0.032 under the default 2 pi), the same rad/s of
+            jitter under either range.
+            ``DEMO_NOISE`` (0.1) is the level demonstrations use and the one the success rates above were
+            measured at.
         seed: seed of the noise generator.
 
     Raises:
@@ -375,7 +408,7 @@ class KitchenExpert(Expert):
 
     def __init__(self, env: PixelTaskEnv, *, noise: float = 0.0, seed: int | None = None) -> None:
         super().__init__(env, noise=noise, seed=seed)
-        from ...envs.kitchen import KitchenPixelEnv
+        from ...envs.kitchen import FRANKA_KITCHEN_VELOCITY_RANGE, KitchenPixelEnv
 
         if not isinstance(env, KitchenPixelEnv):
             raise TypeError(
@@ -384,6 +417,10 @@ class KitchenExpert(Expert):
             )
         if env.task not in SCRIPTS:
             raise ValueError(f"KitchenExpert: no script for task {env.task!r}; scripted: {', '.join(SCRIPTS)}")
+        # Noise is in FrankaKitchen-v1's action units (1 = 2 rad/s): under another velocity_range the same rad/s of
+        # jitter is fewer action units, so demos shake the hand alike under either (at R3M's 2 pi, 0.1 unscaled is
+        # 3.1x the hand motion and the door scripts fail).
+        self.noise *= FRANKA_KITCHEN_VELOCITY_RANGE / env.velocity_range
         self.scene = Scene(env)
         # The posture the arm's redundancy returns to: FrankaKitchen-v1's start, before the env's reset noise.
         self.tracker = ArmTracker(env.kitchen.robot_env, rest=env.home_qpos[:7])

@@ -1,8 +1,8 @@
 """Task-space tracking for the Franka Kitchen arm: an end-effector pose target -> the env's 9-D action.
 
 ``FrankaKitchen-v1`` (gymnasium-robotics 1.4.2) turns an action ``a`` in [-1, 1] into the position target
-``observed_qpos + r * a * dt`` (``r`` = its ``act_rng``: 2, or R3M's 2 pi with ``velocity_range``; ``dt`` = 0.08 s,
-40 physics steps; the observation carries +-0.001 rad of noise),
+``observed_qpos + r * a * dt`` (``r`` = its ``act_rng``: R3M's 2 pi, the default ``velocity_range``, or
+FrankaKitchen-v1's 2; ``dt`` = 0.08 s, 40 physics steps; the observation carries +-0.001 rad of noise),
 clipped to its config's position bounds, for MuJoCo position servos (arm joints 1-4: kp 870, damping 100; 5-7:
 kp 120, damping 10; fingers kp 500). Measured here, a naive "action = joint velocity" controller falls short:
 
@@ -103,7 +103,7 @@ class ArmTracker:
         self.high = np.minimum(joint_range[:, 1], bound[:, 1])
         self.rest = np.clip(np.asarray(rest, dtype=np.float64)[:ARM_DOF], self.low + 0.1, self.high - 0.1)
         # The env's action scale, rad/s (m/s for a finger) per unit action: FrankaRobot.act_rng, which
-        # KitchenPixelEnv sets from its velocity_range (2, FrankaKitchen-v1's, or R3M's 2 pi).
+        # KitchenPixelEnv sets from its velocity_range (R3M's 2 pi, the default, or FrankaKitchen-v1's 2).
         self._scale = np.asarray(robot_env.act_rng, dtype=np.float64)[:9].copy()
         self._jacp = np.zeros((3, self.model.nv))
         self._jacr = np.zeros((3, self.model.nv))
