@@ -194,7 +194,7 @@ def collect_demos(
         episodes: demos to keep (> 0): successful ones where the task has success.
         out: a folder (the file is ``<out>/<id without namespace>.hdf5``) or an ``.hdf5`` path.
         seed: attempt ``i`` resets with ``seed + i``.
-        noise: Gaussian action noise of the expert (std, action units, >= 0).
+        noise: Gaussian action noise of the expert (std, >= 0, in the expert's action units: ``Expert.noise_scale``).
         image_size, camera, render_quality: the env's (recorded in the file; frames only with ``pixels``).
         cameras: several cameras instead of ``camera``: the env is made with ``cameras=[...]`` (recorded so in
             ``env_kwargs``), ``pixels`` stores a view per camera and ``render_demos`` renders them all by default.

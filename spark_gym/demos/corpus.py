@@ -57,7 +57,8 @@ class CorpusConfig:
     metaworld_cameras: tuple[str, ...] = ("top_cap2", "corner", "corner3", "behindGripper")
     """Meta-World cameras, taken in turn (``top_cap2`` is the protocol's view)."""
     noise_levels: tuple[float, ...] = (0.1, 0.3, 0.6)
-    """Expert action-noise stds (action units), taken in turn by the expert clips."""
+    """Expert action-noise stds (the experts' action units, ``Expert.noise_scale``), taken in turn by the expert
+    clips."""
     random_every: int = 4
     """Every random_every-th clip of a task with an expert is smoothed random actions instead; tasks without an
     expert (the non-paper DMC tasks) are all random."""

@@ -108,7 +108,8 @@ class DemoMeta:
             a multi-camera env, ``cameras``); ``cameras`` lists the observed cameras either way.
         suite: ``"Meta-World"``, ``"Kitchen"`` or ``"DeepMind Control"``.
         expert: the expert's class name (or where imported data came from).
-        noise: the expert's action noise (std, action units).
+        noise: the expert's action noise (std, in the expert's action units: see ``Expert.noise_scale``;
+            Kitchen's are FrankaKitchen-v1's, 1 = 2 rad/s).
         seed: base seed; attempt ``i`` used seed ``seed + i``.
         episodes_requested: how many demos were asked for.
         episodes_tried: how many episodes were run to get them (failures included).

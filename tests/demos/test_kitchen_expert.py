@@ -69,15 +69,16 @@ def test_light_on_solves(make):
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["knob1-on", "sdoor-open", "micro-open", "ldoor-open"])
 def test_task_solves(make, task):
-    # Seed 0 moves the kitchen (R3M's desk move) so far that neither handle is in the arm's reach
-    # (benchmarks/results/kitchen_reach.md); seeds 1-3 are inside it for every task.
-    check_solves(make(task), task, seeds=(1, 2, 3))
+    # Seeds whose desk move leaves every task's grasp point inside the end-effector site's reach
+    # (benchmarks/results/kitchen_reach.md: seed 0 puts both handles out of it, seed 3 the left door's).
+    check_solves(make(task), task, seeds=(1, 2, 4))
 
 
 @pytest.mark.parametrize("velocity_range", [2.0, 2 * np.pi])
 def test_tracks_either_velocity_range(velocity_range):
     # The tracker reads the env's action scale: noiseless, light-on succeeds under FrankaKitchen-v1's 2 rad/s
-    # and under R3M's 2 pi (the default) in about the same steps (measured: 42-46 of 10 seeds either way).
+    # and under R3M's 2 pi (the default) in about the same steps (measured: success at step 42-46 on seeds 0-9 either
+    # way).
     env = gym.make("SparkGym/Kitchen-light-on-v0", image_size=SIZE, velocity_range=velocity_range)
     try:
         env.unwrapped.render_pixels = False
@@ -108,7 +109,7 @@ def test_noise_is_the_same_joint_velocity_under_either_range():
             # rad/s (m/s for a finger); NaN where the action was clipped (saturated joints and fingers)
             inside = np.abs(clean) < 1 - 4 * DEMO_NOISE
             jitter[velocity_range] = np.where(inside, (noisy - clean) * velocity_range, np.nan)
-            assert expert.noise == pytest.approx(DEMO_NOISE * 2.0 / velocity_range)
+            assert expert.noise == DEMO_NOISE and expert.noise_scale == pytest.approx(2.0 / velocity_range)
         finally:
             env.close()
     both = ~np.isnan(jitter[2.0]) & ~np.isnan(jitter[R3M_VELOCITY_RANGE])
@@ -117,11 +118,28 @@ def test_noise_is_the_same_joint_velocity_under_either_range():
     assert np.abs(jitter[2.0][both]).max() > 0.05  # noise was drawn
 
 
+def test_noise_set_after_construction_keeps_its_units():
+    # The corpus sets ``expert.noise`` on a built expert: it must still be read in FrankaKitchen-v1's units.
+    env = gym.make("SparkGym/Kitchen-light-on-v0", image_size=SIZE)
+    try:
+        env.unwrapped.render_pixels = False
+        env.reset(seed=0)
+        built = KitchenExpert(env.unwrapped, noise=DEMO_NOISE, seed=3).act()
+        later = KitchenExpert(env.unwrapped, seed=3)
+        later.noise = DEMO_NOISE
+        clean = KitchenExpert(env.unwrapped).act()
+        np.testing.assert_array_equal(later.act(), built)
+        assert not np.array_equal(built, clean)
+    finally:
+        env.close()
+
+
 def test_make_expert_picks_kitchen(make):
     env = make("sdoor-open")
     expert = make_expert(env.unwrapped, noise=0.05, seed=3)
     # In FrankaKitchen-v1's action units (1 = 2 rad/s), rescaled to the env's default 2 pi range.
-    assert isinstance(expert, KitchenExpert) and expert.noise == pytest.approx(0.05 * 2 / (2 * np.pi))
+    assert isinstance(expert, KitchenExpert)
+    assert expert.noise * expert.noise_scale == pytest.approx(0.05 * 2 / (2 * np.pi))
 
 
 def test_noiseless_is_deterministic(make):

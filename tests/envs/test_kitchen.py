@@ -249,7 +249,7 @@ def test_cap_cameras_see_the_arm(make, camera):
 
 def test_r3m_cameras_in_the_compiled_model(make):
     # robohive v0.0.5 franka_kitchen.xml, lines 57-58: tracking cameras on 'knob 1' and 'microwave'.
-    env = make("micro-open", desk_noise=kitchen.R3M_DESK_NOISE)
+    env = make("micro-open")  # the default desk move: the cameras stay at their world poses
     env.reset(seed=1)
     model, data = env._sim_model_data()
     expected = {"left_cap2": ("knob 1", (-1.4, -1.0, 1.8)), "right_cap2": ("microwave", (1.3, -0.7, 3.4))}

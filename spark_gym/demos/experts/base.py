@@ -20,8 +20,9 @@ class Expert(abc.ABC):
 
     Args:
         env: the unwrapped env it acts in (``gym.make(...).unwrapped``).
-        noise: standard deviation of the Gaussian noise added to each action dimension, in action units
-            (>= 0; 0 gives the noiseless expert).
+        noise: standard deviation of the Gaussian noise added to each action dimension (>= 0; 0 gives the
+            noiseless expert), in the expert's reference action units: the env's own, unless a subclass sets
+            ``noise_scale`` (the env's action units per reference unit; Kitchen's experts keep FrankaKitchen-v1's).
         seed: seed of the noise generator.
 
     Use: ``env.reset(seed=s)``, then ``expert.reset()``, then ``env.step(expert.act())`` until done.
@@ -37,6 +38,9 @@ class Expert(abc.ABC):
             raise ValueError(f"{type(self).__name__}: noise={noise!r} must be a finite number >= 0 (action units)")
         self.env = env
         self.noise = float(noise)
+        # Env action units per unit of ``noise``; applied in ``act()`` so that setting ``noise`` later (as the
+        # corpus does) keeps the subclass's units.
+        self.noise_scale = 1.0
         self.rng = np.random.default_rng(seed)
 
     def reset(self) -> None:  # noqa: B027 (optional hook: stateless experts need no reset)
@@ -47,9 +51,10 @@ class Expert(abc.ABC):
         """The noiseless action for the env's current simulator state, float32 of the action shape."""
 
     def act(self) -> np.ndarray:
-        """``expert_action()`` plus N(0, noise^2) per dimension, clipped to the action space, float32."""
+        """``expert_action()`` plus N(0, (noise x noise_scale)^2) per dimension, clipped to the action space,
+        float32."""
         action = np.asarray(self.expert_action(), dtype=np.float64)
         if self.noise:
-            action = action + self.rng.normal(0.0, self.noise, size=action.shape)
+            action = action + self.rng.normal(0.0, self.noise * self.noise_scale, size=action.shape)
         space = self.env.action_space
         return np.clip(action, space.low, space.high).astype(np.float32)

@@ -388,8 +388,8 @@ class KitchenExpert(Expert):
         env: the unwrapped ``SparkGym/Kitchen-<task>-v0`` env (a ``KitchenPixelEnv``).
         noise: action-noise std (see :class:`~spark_gym.demos.experts.base.Expert`) in FrankaKitchen-v1's
             action units (1 = 2 rad/s of an arm joint), whatever the env's ``velocity_range``: the expert adds
-            ``noise x 2 / velocity_range`` action units (0.1 -> 0.032 under the default 2 pi), the same rad/s of
-            jitter under either range.
+            ``noise x noise_scale`` action units, ``noise_scale = 2 / velocity_range`` (0.1 -> 0.032 under the
+            default 2 pi), the same rad/s of jitter under either range.
             ``DEMO_NOISE`` (0.1) is the level demonstrations use and the one the success rates above were
             measured at.
         seed: seed of the noise generator.
@@ -420,7 +420,7 @@ class KitchenExpert(Expert):
         # Noise is in FrankaKitchen-v1's action units (1 = 2 rad/s): under another velocity_range the same rad/s of
         # jitter is fewer action units, so demos shake the hand alike under either (at R3M's 2 pi, 0.1 unscaled is
         # 3.1x the hand motion and the door scripts fail).
-        self.noise *= FRANKA_KITCHEN_VELOCITY_RANGE / env.velocity_range
+        self.noise_scale = FRANKA_KITCHEN_VELOCITY_RANGE / env.velocity_range
         self.scene = Scene(env)
         # The posture the arm's redundancy returns to: FrankaKitchen-v1's start, before the env's reset noise.
         self.tracker = ArmTracker(env.kitchen.robot_env, rest=env.home_qpos[:7])
