@@ -5,9 +5,12 @@ registered envs). For each task and seeded reset this finds the closest the end-
 the task's scripted expert must reach first (``CONTACT_LEG``: the knob's or a handle's grasp point, the start of the
 light switch's or the slide door's push), over every arm configuration inside the joint limits and any hand
 orientation: a bounded least-squares solve of the 7 joint angles from the reset pose and from ``starts`` - 1 random
-ones (``scipy.optimize.least_squares``, MuJoCo forward kinematics). A shortfall above 1 cm means no policy reaches
-that point with the site; the fingertip pads reach about 4.5 cm beyond it, so a shortfall beyond that leaves no
-grasp at all. The same solve with the kitchen unmoved is the check that the search finds reachable points (0 cm).
+ones (``scipy.optimize.least_squares``, MuJoCo forward kinematics: a local search, so a shortfall is the best its
+starts found, an upper bound on the true one). A shortfall above 1 cm means the site cannot get to that one point;
+the fingertip pads reach about 4.5 cm beyond the site, and a shortfall beyond that leaves the point out of their
+reach too. It says where the script's grasp cannot work, not that the task is impossible: a policy may grip
+the handle elsewhere or push the door from its edge (the left-door expert succeeds in some resets beyond the
+fingertips). The same solve with the kitchen unmoved is the check that the search finds reachable points (0 cm).
 
 Run: ``python benchmarks/kitchen_reach.py`` (``--help`` for options). Writes
 ``benchmarks/results/kitchen_reach.{json,md}``.
@@ -83,14 +86,14 @@ def shortfall(env: gym.Env, target: np.ndarray, starts: int, rng: np.random.Gene
 def measure(task: str, desk_noise: float, args: Args) -> dict:
     env = gym.make(f"SparkGym/Kitchen-{task}-v0", image_size=16, desk_noise=desk_noise)
     env.unwrapped.render_pixels = False
-    rng = np.random.default_rng(args.seed)
     short = []
     try:
         for seed in range(args.resets):
             env.reset(seed=seed)
             expert = KitchenExpert(env.unwrapped)
             target = expert.waypoints[CONTACT_LEG[task]].target(expert.scene)
-            short.append(shortfall(env, target, args.starts, rng))
+            # One generator per reset, so each seed's row reproduces alone (--resets or --tasks changed).
+            short.append(shortfall(env, target, args.starts, np.random.default_rng([args.seed, seed])))
     finally:
         env.close()
     short_arr = np.array(short)
@@ -107,8 +110,8 @@ def main(args: Args) -> list[dict]:
         for desk in (0.0, args.desk_noise):
             rows.append(measure(task, desk, args))
             print(f"{task} desk {desk}: {rows[-1]['out_of_reach']}/{args.resets} out of reach", flush=True)
-    columns = ("task", "desk move, m", "point", "resets", "site short by > 1 cm", "> 4.5 cm (no fingertip either)",
-               "worst, cm", "seeds out of reach")  # fmt: skip
+    columns = ("task", "desk move, m", "point", "resets", "site short by > 1 cm",
+               "> 4.5 cm (beyond the fingertips too)", "worst, cm", "seeds out of reach")  # fmt: skip
     title = "Kitchen: resets where the end-effector site cannot reach the task's first contact point"
     table = Table(title=title)
     for column in columns:
