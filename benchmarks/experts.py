@@ -63,7 +63,8 @@ class Args:
     seed: int = 0
     """Episode i resets with seed + i."""
     noise: float = 0.0
-    """The experts' action noise (std, action units)."""
+    """The experts' action noise (std, the experts' action units; Kitchen: FrankaKitchen-v1's, 1 = 2 rad/s; demos
+    use 0.1)."""
     timing_demos: int = 5
     """Demos actually collected per task to time generation (extrapolated to 25 / 100 when fewer)."""
     render_size: int | None = 224
@@ -232,7 +233,8 @@ def reach_note(path: Path) -> list[str]:
         "Kitchen rows use the registered envs' R3M protocol, desk move included: in some resets the moved kitchen "
         "puts the task's first contact point out of the end-effector site's reach (`kitchen_reach.md`: "
         + "; ".join(parts)
-        + "): there only a grasp with the fingertips can succeed, and beyond them nothing can.",
+        + "): there the script's grasp or push point is beyond the site, and the expert succeeds only where a grip "
+        "with the fingertips, or its sweep from the door's edge, still works.",
         "",
     ]
 
@@ -243,7 +245,9 @@ def markdown(rows: list[dict], notes: list[str], workers: int, load: tuple[float
         "",
         f"CPU: {os.cpu_count()} cores (1-min load average {load[0]:.1f} at the start, {load[1]:.1f} at the end: "
         f"times grow with other work on the machine), {workers} worker processes, states only (no pixels; "
-        "`spark-gym demos render` adds them later). Success: at the final step (CortexBench). "
+        "`spark-gym demos render` adds them later). Success: at the final step (CortexBench; Kitchen's is R3M's, "
+        "solved on more than 5 steps so far, inside the registered horizon). Action noise: the experts' Gaussian "
+        "action-noise std (Kitchen's in FrankaKitchen-v1's units; its demos use 0.1). "
         "DMC: mean normalised score (return / 1000). Generation time: wall time of `collect_demos`, "
         "including worker start-up; *extrapolated*: the timed demos plus, for each further demo, the success-rate "
         "run's wall time per episode divided by the success rate. Rendering: one stored episode re-rendered at the "
@@ -258,9 +262,9 @@ def markdown(rows: list[dict], notes: list[str], workers: int, load: tuple[float
             "",
         ]
     lines += [
-        "| env | episodes | success / score | s per episode | demos timed | time for 25 / 100 demos | "
+        "| env | episodes | action noise | success / score | s per episode | demos timed | time for 25 / 100 demos | "
         "+ rendering them (extrapolated) | measured |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         quality = (
@@ -281,8 +285,8 @@ def markdown(rows: list[dict], notes: list[str], workers: int, load: tuple[float
             else "-"
         )
         row = (
-            f"| {r['env_id']} | {r['episodes']} | {quality} | {per_episode:.1f} | {timed} | {timing} | {render} "
-            f"| {r.get('date', '-')} |"
+            f"| {r['env_id']} | {r['episodes']} | {r.get('noise', 0.0):g} | {quality} | {per_episode:.1f} | {timed} "
+            f"| {timing} | {render} | {r.get('date', '-')} |"
         )
         lines.append(row)
     dmc_rows = [r for r in rows if "training" in r]

@@ -21,9 +21,10 @@ R3M's evaluation protocol (robohive ``v0.0.5``, the release R3M's evaluation pin
   the arm, not the kettle) is moved by ``U(-desk_noise, desk_noise)^3`` m, drawn again while the start state has
   more than ``DESK_MAX_CONTACTS`` (4) contacts, as R3M does; both are the defaults. Moved left, away and down, part
   of the kitchen is out of the arm's reach: no joint configuration inside the limits brings the end-effector site to
-  the grasp point of the microwave handle in 8 of 50 resets (by 1.0-7.3 cm) or of the left door's handle in 15 of 50
-  (by 1.2-10.5 cm; the fingertips reach 4.5 cm beyond the site, so the door expert still grasps most of them), which
-  bounds any policy's success on those tasks (``benchmarks/results/kitchen_reach.md``). R3M draws the desk from
+  the scripted expert's grasp point on the microwave handle in 3 of 50 resets (by 1.8-4.1 cm) or on the left door's
+  handle in 15 of 50 (by 1.2-10.5 cm; the fingertips reach 4.5 cm beyond the site, so the door expert still grasps
+  most of them); a policy that grips elsewhere or pushes a door by its edge is not bound by this
+  (``benchmarks/results/kitchen_reach.md``). R3M draws the desk from
   numpy's global generator; here every draw comes from ``reset(seed=...)`` (with the seed of the simulator's
   observation noise, which its velocity controller integrates), so a seed fixes the pixels and the trajectory. The
   start pose is FrankaKitchen-v1's (R3M's is robohive's keyframe 1: the same posture within 0.12 rad).
@@ -56,14 +57,14 @@ R3M's evaluation protocol (robohive ``v0.0.5``, the release R3M's evaluation pin
   left counter, where the arm is out of view); not R3M's views. ``default``: MuJoCo's free camera placed like
   gymnasium-robotics' default Kitchen view (distance 2.2, azimuth 70, elevation -35). Cameras change no dynamics.
 - Episodes (``HORIZONS``, applied by registration's TimeLimit): R3M's ids run 50 steps (4 s). The scripted expert
-  (``KitchenExpert``, demo noise 0.1, R3M's rule, seeds 0-9) needs on average light 38, sdoor 42, knob1 61, micro
-  120 (at most 156) and ldoor 104 steps to success, as many under either velocity range (above), so 50 steps fit
-  light-on and sdoor-open only. The arm is not what is slower: robohive v0.0.5's Franka has the
-  same servos, joints, timestep and frame skip (``franka_sim`` ``actuator0.xml``, ``assets.xml``; only joint 6's
-  control range differs, outside its joint range), so R3M's arm is capped at the same 0.87 / 1.2 rad/s. The
-  scripts' paths are: the knob turn saturates joint 5, and the door scripts grasp, pull part way, let go and sweep
-  from inside. The horizons (100, 150, 200, 250, 400) leave a policy slower than the script, or starting from a
-  perturbed arm, room to succeed.
+  (``KitchenExpert``, demo noise 0.1, R3M's rule and resets, seeds 0-49) needs on average light 43, sdoor 44, knob1
+  72, ldoor 113 and micro 133 steps to success (at most 92, 83, 176, 216, 231; unmoved kitchen: 38, 41, 59, 106,
+  112), so 50 steps fit light-on and sdoor-open in most resets (43 and 42 of 50) and no other task. The arm is not
+  what is slower: robohive v0.0.5's Franka has the same servos, joints, timestep and frame skip (``franka_sim``
+  ``actuator0.xml``, ``assets.xml``; only joint 6's control range differs, outside its joint range), so R3M's arm
+  is capped at the same 0.87 / 1.2 rad/s. The scripts' paths are: the knob turn saturates joint 5, and the door
+  scripts grasp, pull part way, let go and sweep from inside. The horizons (100, 150, 200, 250, 400) leave a policy
+  slower than the script, or starting from a perturbed arm, room to succeed.
 """
 
 from __future__ import annotations

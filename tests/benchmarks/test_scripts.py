@@ -354,12 +354,13 @@ def test_bc_features_compares_each_kind_with_cls():
 
 
 def test_kitchen_reach_finds_the_moved_microwave_handle_out_of_reach(tmp_path):
-    # Reset 0 of the registered micro-open moves the kitchen (-9.3, +4.6, -6.5) cm: its handle is ~1.0 m from the
-    # shoulder, past the arm's reach; unmoved it is reachable (the search must find the point, 0 cm).
+    # Reset 0 of the registered micro-open moves the kitchen (-9.3, +4.6, -6.5) cm: the expert's grasp point on the
+    # handle is ~1.8 cm past the site's reach (inside the fingertips'); unmoved it is reachable (the search must find
+    # the point, 0 cm).
     out = tmp_path / "r.json"
     run("kitchen_reach.py", "--tasks", "micro-open", "--resets", "1", "--starts", "4", "--out", str(out))
     unmoved, moved = json.loads(out.read_text())["results"]
     assert (unmoved["desk_noise"], moved["desk_noise"]) == (0.0, 0.1)
     assert unmoved["out_of_reach"] == 0 and unmoved["worst_m"] < 1e-3
-    assert moved["seeds_out_of_reach"] == [0] and 0.045 < moved["worst_m"] < 0.06
-    assert "| micro-open | 0.1 | handle grasp | 1 | 1 | 1 |" in out.with_suffix(".md").read_text()
+    assert moved["seeds_out_of_reach"] == [0] and 0.015 < moved["worst_m"] < 0.025
+    assert "| micro-open | 0.1 | handle grasp | 1 | 1 | 0 |" in out.with_suffix(".md").read_text()

@@ -16,14 +16,14 @@ move on (reached within a tolerance, a predicate on the task joint, or a timeout
 
 With ``DEMO_NOISE`` = 0.1 (the Gaussian action noise for demonstrations, in rad/s terms the same under either
 velocity range) and the registered envs' R3M protocol (success: every scored object within 0.15 of its range of its
-goal on more than 5 steps; joint reset noise; desk move; 2 pi rad/s range), mean (max) steps to success (the 6th
-solved step): light 42 (68), sdoor 44 (83), knob1 72 (176), ldoor 125 (216), micro 146 (223) (horizons 100, 150,
-200, 400, 250); success in 50 resets: knob1, light, sdoor 50, ldoor 44, micro 37, the misses mostly kitchens moved
-out of the arm's reach (``benchmarks/results/kitchen_reach.md``). Unmoved (``desk_noise=0``), seeds 0-9 all
-succeed: light 38, sdoor 41, knob1 60, ldoor 106, micro 121 steps. R3M's 50 steps fit light and sdoor (17 and 16
-of 20 moved kitchens); the knob turn and the door scripts need more: the hand's trip to the knob or handle alone
-takes 20-35 steps, the knob turns at about 0.6 rad/s (joint 5 saturated), and a door needs its grasp, pull, trip
-round the edge and sweep.
+goal on more than 5 steps; joint reset noise; desk move; 2 pi rad/s range), seeds 0-49, mean (max) steps to
+success (the 6th solved step): light 43 (92), sdoor 44 (83), knob1 72 (176), ldoor 113 (216), micro 133 (231)
+(horizons 100, 150, 200, 400, 250); success: knob1, light, sdoor 50, ldoor 46, micro 45, the misses mostly
+kitchens moved out of the arm's reach (``benchmarks/results/kitchen_reach.md``). Unmoved (``desk_noise=0``),
+seeds 0-9 all succeed: light 38, sdoor 41, knob1 59, ldoor 106, micro 112 steps. R3M's 50 steps fit light and sdoor
+in most moved kitchens (43 and 42 of 50); the knob turn and the door scripts need more: the hand's trip to the knob
+or handle alone takes 20-35 steps, the knob turns at about 0.6 rad/s (joint 5 saturated), and a door needs its
+grasp, pull, trip round the edge and sweep.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from ...envs.base import PixelTaskEnv
 from .base import Expert
 from .kitchen_ik import FINGER_OPEN, MAX_LINEAR, ArmTracker, rotation_about
 
-DEMO_NOISE = 0.1  # action-noise std for demonstrations: every task still succeeds in 50/50 seeded episodes
+DEMO_NOISE = 0.1  # action-noise std for demonstrations: 0.2 halved micro-open's and light-on's success
 # The hand pointing forward (+y, towards the cabinets), fingers opening along world x: columns are the
 # end-effector site's axes in world coordinates (its z axis is the approach direction).
 FORWARD = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
@@ -245,19 +245,25 @@ MICRO_GRIP_PITCH = -0.3  # rad about world x: the hand grasping the microwave ha
 YAWED = rotation_about(np.array([0.0, 0.0, 1.0]), 0.6) @ FORWARD  # pointing forward-left
 DOORS = {
     "micro-open": Door(
-        handle=(0.475, -0.108, 0.0),
+        # 8 cm above the middle of the bar (a capsule 26 cm long): with R3M's desk move a lowered, further kitchen
+        # puts the middle out of the arm's reach where the upper part is not (out of reach in 3 of 50 resets, not
+        # 8; seeds 0-49, going round 9 cm wide: 43 solved against 41).
+        handle=(0.475, -0.108, 0.08),
         edge=0.518,
         pull_to=-0.35,
         open_enough=-0.25,
         sweep_to=-1.4,
         # Pitched down: with R3M's desk move the handle can sit 10 cm lower and further out, where the level grip
-        # drives joints 2 and 7 into their limits short of it (seeds 0-19: 12 solved against 8, of the 13 in reach;
-        # the unmoved kitchen 10 of 10 either way).
+        # drives joints 2 and 7 into their limits short of it (grasping the bar's middle, seeds 0-19: 12 solved
+        # against 8, of the 13 in reach; the unmoved kitchen 10 of 10 either way).
         grip=rotation_about(np.array([1.0, 0.0, 0.0]), MICRO_GRIP_PITCH) @ FORWARD,
         grip_turns=True,
         sweep=DOWN,
         sweep_turns=True,
-        around=((0.06, -0.08), (0.06, 0.06), (-0.03, 0.05)),
+        # Wide of the edge (12 cm out at the middle point): 6 cm wide, the fingers and link 7 touched the door on
+        # the way round and shut it, let go at ~0.3 rad (seeds 0-49, grasping the bar's middle: 38 solved 6 cm wide,
+        # 41 at 9 cm; with the higher grasp 43 at 9 cm, 45 as here).
+        around=((0.09, -0.10), (0.12, 0.0), (0.09, 0.06), (-0.03, 0.05)),
         drag=(-0.05, 0.04),
         # Fingertips 3.5 cm below the door's top (at 0.185): the palm passes above it.
         sweep_z=0.15,
