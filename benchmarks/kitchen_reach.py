@@ -29,7 +29,7 @@ from rich.console import Console
 from rich.table import Table
 
 import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
-from spark_gym.demos.experts.kitchen import KitchenExpert
+from spark_gym.demos.experts.kitchen import KitchenExpert, Scene
 from spark_gym.envs import kitchen
 
 RESULTS = Path(__file__).parent / "results"
@@ -57,12 +57,12 @@ class Args:
     """JSON output (the Markdown beside it)."""
 
 
-def shortfall(env: gym.Env, target: np.ndarray, starts: int, rng: np.random.Generator) -> float:
+def shortfall(scene: Scene, target: np.ndarray, starts: int, rng: np.random.Generator) -> float:
     """The smallest distance, m, from the end-effector site to ``target`` (3,) over the arm's joint ranges."""
     import mujoco
     from scipy.optimize import least_squares
 
-    model, data = env.unwrapped.kitchen.robot_env.model, env.unwrapped.kitchen.robot_env.data
+    model, data = scene.model, scene.data
     scratch = mujoco.MjData(model)
     scratch.qpos[:] = data.qpos
     site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "end_effector")
@@ -86,14 +86,15 @@ def shortfall(env: gym.Env, target: np.ndarray, starts: int, rng: np.random.Gene
 def measure(task: str, desk_noise: float, args: Args) -> dict:
     env = gym.make(f"SparkGym/Kitchen-{task}-v0", image_size=16, desk_noise=desk_noise)
     env.unwrapped.render_pixels = False
+    expert = KitchenExpert(env.unwrapped)
     short = []
     try:
         for seed in range(args.resets):
             env.reset(seed=seed)
-            expert = KitchenExpert(env.unwrapped)
+            expert.reset()
             target = expert.waypoints[CONTACT_LEG[task]].target(expert.scene)
             # One generator per reset, so each seed's row reproduces alone (--resets or --tasks changed).
-            short.append(shortfall(env, target, args.starts, np.random.default_rng([args.seed, seed])))
+            short.append(shortfall(expert.scene, target, args.starts, np.random.default_rng([args.seed, seed])))
     finally:
         env.close()
     short_arr = np.array(short)
