@@ -57,10 +57,10 @@ R3M's evaluation protocol (robohive ``v0.0.5``, the release R3M's evaluation pin
   left counter, where the arm is out of view); not R3M's views. ``default``: MuJoCo's free camera placed like
   gymnasium-robotics' default Kitchen view (distance 2.2, azimuth 70, elevation -35). Cameras change no dynamics.
 - Episodes (``HORIZONS``, applied by registration's TimeLimit): R3M's ids run 50 steps (4 s). The scripted expert
-  (``KitchenExpert``, demo noise 0.1, R3M's rule and resets, seeds 0-49) needs on average light 43, sdoor 44, knob1
-  72, ldoor 113 and micro 133 steps to success (at most 92, 83, 176, 216, 231; unmoved kitchen: 38, 41, 59, 106,
-  112), so 50 steps fit light-on and sdoor-open in most resets (43 and 42 of 50) and no other task. The arm is not
-  what is slower: robohive v0.0.5's Franka has the same servos, joints, timestep and frame skip (``franka_sim``
+  (``KitchenExpert``, demo noise 0.1, R3M's rule and resets, seeds 0-49) needs on average light 43, sdoor 39, knob1
+  72, ldoor 113 and micro 133 steps to success (at most 92, 47, 176, 216, 231; unmoved kitchen: 38, 39, 59, 106,
+  112), so 50 steps fit sdoor-open in every reset (50 of 50), light-on in most (43 of 50) and no other task. The arm
+  is not what is slower: robohive v0.0.5's Franka has the same servos, joints, timestep and frame skip (``franka_sim``
   ``actuator0.xml``, ``assets.xml``; only joint 6's control range differs, outside its joint range), so R3M's arm
   is capped at the same 0.87 / 1.2 rad/s. The scripts' paths are: the knob turn saturates joint 5, and the door
   scripts grasp, pull part way, let go and sweep from inside. The horizons (100, 150, 200, 250, 400) leave a policy

@@ -6,7 +6,8 @@ move on (reached within a tolerance, a predicate on the task joint, or a timeout
 :class:`~spark_gym.demos.experts.kitchen_ik.ArmTracker`, turns the current waypoint into the env's action.
 
 - ``light-on``: push the switch lever's tip from 8 cm right of it to 10 cm left of where it is, fingers closed.
-- ``sdoor-open``: from left of the slide door's handle, push right, the target 15 cm ahead of the handle.
+- ``sdoor-open``: from left of the slide door's handle, push right, the target 15 cm ahead of the handle, the hand's
+  orientation left free throughout.
 - ``knob1-on``: grasp the knob bar with the hand pitched 0.8 rad down (more in a lowered kitchen), roll 2.5 rad
   about world +y.
 - ``micro-open``, ``ldoor-open``: grasp the handle, pull the door part way round its hinge, let go, go round
@@ -17,13 +18,13 @@ move on (reached within a tolerance, a predicate on the task joint, or a timeout
 With ``DEMO_NOISE`` = 0.1 (the Gaussian action noise for demonstrations, in rad/s terms the same under either
 velocity range) and the registered envs' R3M protocol (success: every scored object within 0.15 of its range of its
 goal on more than 5 steps; joint reset noise; desk move; 2 pi rad/s range), seeds 0-49, mean (max) steps to
-success (the 6th solved step): light 43 (92), sdoor 44 (83), knob1 72 (176), ldoor 113 (216), micro 133 (231)
+success (the 6th solved step): light 43 (92), sdoor 39 (47), knob1 72 (176), ldoor 113 (216), micro 133 (231)
 (horizons 100, 150, 200, 400, 250); success: knob1, light, sdoor 50, ldoor 46, micro 45, the misses mostly
 kitchens moved out of the arm's reach (``benchmarks/results/kitchen_reach.md``). Unmoved (``desk_noise=0``),
-seeds 0-9 all succeed: light 38, sdoor 41, knob1 59, ldoor 106, micro 112 steps. R3M's 50 steps fit light and sdoor
-in most moved kitchens (43 and 42 of 50); the knob turn and the door scripts need more: the hand's trip to the knob
-or handle alone takes 20-35 steps, the knob turns at about 0.6 rad/s (joint 5 saturated), and a door needs its
-grasp, pull, trip round the edge and sweep.
+seeds 0-9 all succeed: light 38, sdoor 39, knob1 59, ldoor 106, micro 112 steps. R3M's 50 steps fit sdoor in
+every moved kitchen (50 of 50) and light in most (43 of 50); the knob turn and the door scripts need more: the hand's
+trip to the knob or handle alone takes 20-35 steps, the knob turns at about 0.6 rad/s (joint 5 saturated), and a
+door needs its grasp, pull, trip round the edge and sweep.
 """
 
 from __future__ import annotations
@@ -176,12 +177,14 @@ def _light() -> tuple[list[Waypoint], int]:
 
 
 def _slide_door() -> tuple[list[Waypoint], int]:
-    # Put the hand left of the vertical handle and push right, the target always 15 cm ahead of the handle. The
-    # push leaves the hand's orientation free: held, the wrist fights the handle's reaction and the push crawls at
-    # 0.15 m/s (door solved at step ~62 against ~36).
+    # Put the hand left of the vertical handle and push right, the target always 15 cm ahead of the handle. Every
+    # leg leaves the hand's orientation free. Held on the way, turning the hand to FORWARD swings joints 1 and 3
+    # through 2 rad at their servos' top speed and the hand crawls at 0.2-0.3 m/s (R3M resets, seeds 0-49: 42 of
+    # 50 solved inside R3M's 50 steps, mean 44, max 83; free: 50 of 50, mean 39, max 47). Held on the push, the
+    # wrist fights the handle's reaction and the push crawls at 0.15 m/s (door solved at step ~62 against ~36).
     return [
-        Waypoint(at("slide_site", -0.07, -0.12), tolerance=0.05, speed=APPROACH_SPEED),
-        Waypoint(at("slide_site", -0.07, 0.0), tolerance=0.03),
+        Waypoint(at("slide_site", -0.08, -0.08), rotation=None, tolerance=0.05, speed=APPROACH_SPEED),
+        Waypoint(at("slide_site", -0.07, 0.0), rotation=None, tolerance=0.05),
         Waypoint(
             at("slide_site", 0.15, 0.0, live=True), rotation=None, until=lambda s: s.angle > 0.38, timeout=60, speed=1.0
         ),
