@@ -57,9 +57,9 @@ R3M's evaluation protocol (robohive ``v0.0.5``, the release R3M's evaluation pin
   left counter, where the arm is out of view); not R3M's views. ``default``: MuJoCo's free camera placed like
   gymnasium-robotics' default Kitchen view (distance 2.2, azimuth 70, elevation -35). Cameras change no dynamics.
 - Episodes (``HORIZONS``, applied by registration's TimeLimit): R3M's ids run 50 steps (4 s). The scripted expert
-  (``KitchenExpert``, demo noise 0.1, R3M's rule and resets, seeds 0-49) needs on average light 43, sdoor 39, knob1
-  72, ldoor 113 and micro 133 steps to success (at most 92, 47, 176, 216, 231; unmoved kitchen: 38, 39, 59, 106,
-  112), so 50 steps fit sdoor-open in every reset (50 of 50), light-on in most (43 of 50) and no other task. The arm
+  (``KitchenExpert``, demo noise 0.1, R3M's rule and resets, seeds 0-49) needs on average light 41, sdoor 39, knob1
+  72, ldoor 113 and micro 133 steps to success (at most 53, 47, 176, 216, 231; unmoved kitchen: 40, 39, 59, 106,
+  112), so 50 steps fit sdoor-open in every reset (50 of 50), light-on in 49 of 50 and no other task. The arm
   is not what is slower: robohive v0.0.5's Franka has the same servos, joints, timestep and frame skip (``franka_sim``
   ``actuator0.xml``, ``assets.xml``; only joint 6's control range differs, outside its joint range), so R3M's arm
   is capped at the same 0.87 / 1.2 rad/s. The scripts' paths are: the knob turn saturates joint 5, and the door

@@ -10,7 +10,7 @@ import pytest
 
 import spark_gym.envs  # noqa: F401  (registers the SparkGym/* ids; sets MUJOCO_GL before mujoco loads)
 from spark_gym.demos.experts import make_expert
-from spark_gym.demos.experts.kitchen import DEMO_NOISE, KitchenExpert
+from spark_gym.demos.experts.kitchen import DEMO_NOISE, KitchenExpert, Scene, height_first
 from spark_gym.envs.kitchen import HORIZONS
 
 pytest.importorskip("gymnasium_robotics")
@@ -132,6 +132,18 @@ def test_noise_set_after_construction_keeps_its_units():
         assert not np.array_equal(built, clean)
     finally:
         env.close()
+
+
+def test_height_first_amplifies_only_the_height_error(make):
+    env = make("light-on")
+    env.reset(seed=3)
+    scene = Scene(env.unwrapped)
+    hand = scene.hand()
+    offset = np.array([0.10, -0.05, 0.02])  # m: 10 cm right, 5 cm nearer, 2 cm above the hand
+    target = height_first(lambda s: s.hand() + offset, gain=3.0)(scene)
+    np.testing.assert_allclose(target - hand, [0.10, -0.05, 0.08], atol=1e-12)  # 2 cm x (1 + 3) above
+    below = height_first(lambda s: s.hand() - offset, gain=3.0)(scene)
+    np.testing.assert_allclose(below - hand, [-0.10, 0.05, -0.08], atol=1e-12)
 
 
 def test_make_expert_picks_kitchen(make):

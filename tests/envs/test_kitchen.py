@@ -40,7 +40,7 @@ EXPECTED_JOINTS = {
 # Steps a scripted expert needed (measured with this env's 0.08 s velocity steps).
 # Mean steps to success (the 6th solved step) of the shipped KitchenExpert without noise, R3M's resets (desk move
 # included), seeds 0-19, over the solved episodes (micro-open 17 of 20, ldoor-open 18): measured 2026-12-22.
-EXPERT_STEPS = {"light-on": 43, "sdoor-open": 38, "knob1-on": 65, "micro-open": 115, "ldoor-open": 115}
+EXPERT_STEPS = {"light-on": 41, "sdoor-open": 38, "knob1-on": 65, "micro-open": 115, "ldoor-open": 115}
 
 # Run both in this process and in a fresh interpreter: a seed must fix pixels and trajectory in either.
 DIGEST_SCRIPT = """

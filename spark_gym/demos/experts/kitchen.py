@@ -5,7 +5,8 @@ simulator, relative to the task's site or to its door's hinge), an orientation, 
 move on (reached within a tolerance, a predicate on the task joint, or a timeout). One tracking core,
 :class:`~spark_gym.demos.experts.kitchen_ik.ArmTracker`, turns the current waypoint into the env's action.
 
-- ``light-on``: push the switch lever's tip from 8 cm right of it to 10 cm left of where it is, fingers closed.
+- ``light-on``: push the switch lever's tip from 8 cm right of it to 10 cm left of where it is, fingers closed,
+  holding the lever's height.
 - ``sdoor-open``: from left of the slide door's handle, push right, the target 15 cm ahead of the handle, the hand's
   orientation left free throughout.
 - ``knob1-on``: grasp the knob bar with the hand pitched 0.8 rad down (more in a lowered kitchen), roll 2.5 rad
@@ -18,11 +19,11 @@ move on (reached within a tolerance, a predicate on the task joint, or a timeout
 With ``DEMO_NOISE`` = 0.1 (the Gaussian action noise for demonstrations, in rad/s terms the same under either
 velocity range) and the registered envs' R3M protocol (success: every scored object within 0.15 of its range of its
 goal on more than 5 steps; joint reset noise; desk move; 2 pi rad/s range), seeds 0-49, mean (max) steps to
-success (the 6th solved step): light 43 (92), sdoor 39 (47), knob1 72 (176), ldoor 113 (216), micro 133 (231)
+success (the 6th solved step): light 41 (53), sdoor 39 (47), knob1 72 (176), ldoor 113 (216), micro 133 (231)
 (horizons 100, 150, 200, 400, 250); success: knob1, light, sdoor 50, ldoor 46, micro 45, the misses mostly
 kitchens moved out of the arm's reach (``benchmarks/results/kitchen_reach.md``). Unmoved (``desk_noise=0``),
-seeds 0-9 all succeed: light 38, sdoor 39, knob1 59, ldoor 106, micro 112 steps. R3M's 50 steps fit sdoor in
-every moved kitchen (50 of 50) and light in most (43 of 50); the knob turn and the door scripts need more: the hand's
+seeds 0-9 all succeed: light 40, sdoor 39, knob1 59, ldoor 106, micro 112 steps. R3M's 50 steps fit sdoor in
+every moved kitchen (50 of 50) and light in 49 of 50; the knob turn and the door scripts need more: the hand's
 trip to the knob or handle alone takes 20-35 steps, the knob turns at about 0.6 rad/s (joint 5 saturated), and a
 door needs its grasp, pull, trip round the edge and sweep.
 """
@@ -68,6 +69,8 @@ HANDLE_GRIP_DEPTH = 0.003
 # rad about world +y (the knob opens to 1.57): the target runs ahead of the knob so the hand turns at its joints' top
 # speed until the knob is solved, rather than slowing as it nears the goal.
 KNOB_ROLL = 2.5
+# The light push's height error is amplified this much more than the tracker's own gain (see height_first).
+LIGHT_HEIGHT_GAIN = 3.0
 
 
 class Scene:
@@ -164,15 +167,36 @@ def at(site: str, dx: float = 0.0, dy: float = 0.0, dz: float = 0.0, live: bool 
     return lambda scene: scene.site(site, live) + offset
 
 
+def height_first(target: Target, gain: float) -> Target:
+    """``target`` with its height error to the hand amplified ``1 + gain`` times, so the tracker corrects the height
+    first: its capped twist otherwise gives the height a small share of a long horizontal move."""
+
+    def amplified(scene: Scene) -> np.ndarray:
+        point = target(scene)
+        point[2] += gain * (point[2] - scene.hand()[2])
+        return point
+
+    return amplified
+
+
 def _light() -> tuple[list[Waypoint], int]:
     # The switch lever turns about a vertical axis; pushing its tip from the right to the left turns it on. The
     # first two points are passed through (loose tolerances, so the hand does not slow to a stop at each); the
     # push aims 10 cm left of the tip where it is now, so the hand keeps on it as it swings (aimed at where it
-    # started, the hand slides off it in 2 of 10 resets with R3M's desk move).
+    # started, the hand slides off it in 2 of 10 resets with R3M's desk move). The first leg leaves the hand's
+    # orientation free (held, the arm's reconfiguring slowed the trip in kitchens moved right: 7 of seeds 0-49 over
+    # R3M's 50 steps, 1 free). The push holds the lever's height: the hand drifted 2-4 cm under or over the lever
+    # while pushing and slid off it in 5 of 50 resets, each costing a second try of ~30 steps (R3M resets, seeds
+    # 0-49: 43 inside 50 steps before either change, 46 with the height hold alone, 49 with both; seeds 50-149, 99).
     return [
-        Waypoint(at("light_site", 0.08, -0.14), finger=CLOSED, tolerance=0.03),
+        Waypoint(at("light_site", 0.08, -0.14), rotation=None, finger=CLOSED, tolerance=0.03),
         Waypoint(at("light_site", 0.08, -0.04), finger=CLOSED, tolerance=0.02),
-        Waypoint(at("light_site", -0.10, -0.04, live=True), finger=CLOSED, speed=0.4, timeout=20),
+        Waypoint(
+            height_first(at("light_site", -0.10, -0.04, live=True), LIGHT_HEIGHT_GAIN),
+            finger=CLOSED,
+            speed=0.4,
+            timeout=20,
+        ),
     ], 0
 
 
