@@ -184,10 +184,11 @@ def _light() -> tuple[list[Waypoint], int]:
     # first two points are passed through (loose tolerances, so the hand does not slow to a stop at each); the
     # push aims 10 cm left of the tip where it is now, so the hand keeps on it as it swings (aimed at where it
     # started, the hand slides off it in 2 of 10 resets with R3M's desk move). The first leg leaves the hand's
-    # orientation free (held, the arm's reconfiguring slowed the trip in kitchens moved right: 7 of seeds 0-49 over
-    # R3M's 50 steps, 1 free). The push holds the lever's height: the hand drifted 2-4 cm under or over the lever
-    # while pushing and slid off it in 5 of 50 resets, each costing a second try of ~30 steps (R3M resets, seeds
-    # 0-49: 43 inside 50 steps before either change, 46 with the height hold alone, 49 with both; seeds 50-149, 99).
+    # orientation free (held, the arm's reconfiguring slowed the trip in kitchens moved right: with the height hold,
+    # 4 of seeds 0-49 over R3M's 50 steps, 1 free). The push holds the lever's height: the hand drifted 2-4 cm
+    # under or over the lever while pushing and slid off it in 5 of 50 resets, each costing a second try of ~30
+    # steps (R3M resets, seeds 0-49: 43 inside 50 steps before either change, 46 with the height hold alone, 49
+    # with both; seeds 50-149, 99).
     return [
         Waypoint(at("light_site", 0.08, -0.14), rotation=None, finger=CLOSED, tolerance=0.03),
         Waypoint(at("light_site", 0.08, -0.04), finger=CLOSED, tolerance=0.02),
