@@ -7,8 +7,9 @@ Settings from the public configs (see DESIGN.md, "Behaviour-cloning protocols").
   (``centre_crop`` = 224 / 256): demos and evaluation envs render at ``render_size`` and one encoder,
   ``SparkEncoder.with_centre_crop``, crops for the cached demo features, the online evaluation and the probe alike.
   At other ``image_size`` the same fraction is kept (64 px: render 73, keep the central 64).
-* Kitchen horizon: R3M's 50 steps are too short for our scripted experts on ldoor/micro (~125-190 steps to
-  success), so evaluation runs for each registered env's own horizon (``horizon=None``).
+* Kitchen horizon: R3M's 50 steps fit our scripted experts on sdoor and light only (R3M resets, demo noise 0.1:
+  knob1, ldoor and micro need 72, 113 and 133 steps on average), so evaluation runs for each registered env's own
+  horizon (``horizon=None``); ``horizon=50`` evaluates at R3M's.
 """
 
 from __future__ import annotations
