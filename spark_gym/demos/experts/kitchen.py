@@ -24,8 +24,9 @@ success (the 6th solved step): light 41 (53), sdoor 39 (47), knob1 72 (176), ldo
 kitchens moved out of the arm's reach (``benchmarks/results/kitchen_reach.md``). Unmoved (``desk_noise=0``),
 seeds 0-9 all succeed: light 40, sdoor 39, knob1 59, ldoor 106, micro 112 steps. R3M's 50 steps fit sdoor in
 every moved kitchen (50 of 50) and light in 49 of 50; the knob turn and the door scripts need more: the hand's
-trip to the knob or handle alone takes 20-35 steps, the knob turns at about 0.6 rad/s (joint 5 saturated), and a
-door needs its grasp, pull, trip round the edge and sweep.
+trip to the knob or handle alone takes 20-35 steps, the knob turns at about 0.6 rad/s (joint 5 saturated; the
+fastest roll the servos allow from this grasp still needs 22-39 steps to success, and flatter grips that roll
+faster are out of reach: ``docs/protocols.md``), and a door needs its grasp, pull, trip round the edge and sweep.
 """
 
 from __future__ import annotations
